@@ -1,0 +1,106 @@
+"""Array namespace dispatch: one body of math, two back ends.
+
+The core is written once against a small namespace: numpy for arrays (the simulator runs
+10,000 UAVs at a time) and the stdlib ``math`` module for plain floats (the companion runs one
+UAV and a numpy call on a Python float costs ~1 us, twenty times a ``math`` call). Every core
+function picks the namespace from its arguments with :func:`namespace`; the math stays identical.
+
+Only what the core uses is here. ``where`` evaluates both branches in either back end, so
+callers keep every branch finite (clip before ``sqrt``/``arccos``).
+"""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+
+
+def _where(cond: bool, a: float, b: float) -> float:
+    return a if cond else b
+
+
+def _clip(x: float, lo: float, hi: float) -> float:
+    return lo if x < lo else hi if x > hi else x
+
+
+def _sign(x: float) -> float:
+    return 1.0 if x > 0 else -1.0 if x < 0 else 0.0
+
+
+def _mod(x: float, m: float) -> float:
+    return x % m
+
+
+def _asarray(x: Any) -> float:
+    return float(x)
+
+
+scalar = SimpleNamespace(
+    pi=math.pi,
+    sqrt=math.sqrt,
+    sin=math.sin,
+    cos=math.cos,
+    arctan2=math.atan2,
+    arcsin=math.asin,
+    arccos=math.acos,
+    abs=abs,
+    exp=math.exp,
+    hypot=math.hypot,
+    minimum=min,
+    maximum=max,
+    where=_where,
+    clip=_clip,
+    sign=_sign,
+    mod=_mod,
+    isfinite=math.isfinite,
+    asarray=_asarray,
+    logical_and=lambda a, b: a and b,
+    logical_or=lambda a, b: a or b,
+    logical_not=lambda a: not a,
+    all=bool,
+    any=bool,
+)
+
+array = SimpleNamespace(
+    pi=np.pi,
+    sqrt=np.sqrt,
+    sin=np.sin,
+    cos=np.cos,
+    arctan2=np.arctan2,
+    arcsin=np.arcsin,
+    arccos=np.arccos,
+    abs=np.abs,
+    exp=np.exp,
+    hypot=np.hypot,
+    minimum=np.minimum,
+    maximum=np.maximum,
+    where=np.where,
+    clip=np.clip,
+    sign=np.sign,
+    mod=np.mod,
+    isfinite=np.isfinite,
+    asarray=lambda x: np.asarray(x, dtype=float),
+    logical_and=np.logical_and,
+    logical_or=np.logical_or,
+    logical_not=np.logical_not,
+    all=lambda x: bool(np.all(x)),
+    any=lambda x: bool(np.any(x)),
+)
+
+
+def namespace(*args: Any) -> SimpleNamespace:
+    """``array`` if any argument is a numpy array (or list), else ``scalar``."""
+    for a in args:
+        if isinstance(a, (np.ndarray, list, tuple)):
+            return array
+    return scalar
+
+
+def wrap_pi(a: Any, xp: SimpleNamespace | None = None) -> Any:
+    """Wrap an angle to (-pi, pi]."""
+    xp = xp or namespace(a)
+    w = xp.mod(a + xp.pi, 2.0 * xp.pi) - xp.pi
+    return xp.where(w == -xp.pi, xp.pi, w)
