@@ -1,0 +1,385 @@
+"""Mission config: one TOML format for every entry point (sim, fly, replay).
+
+Parsed with stdlib ``tomllib`` into frozen dataclasses. Every problem is a :class:`ConfigError`
+whose one-line message names the field (``uav[2].speed_m_s: must be > 0, got -1``). Unknown keys
+are errors too: a typo must not silently fall back to a default.
+
+World frame is ENU (x east, y north), theta counter-clockwise from east, in radians.
+UAVs come from an explicit ``[[uav]]`` list, or from a seeded ``[generator]`` (random disc).
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+GRAPHS = ("ring", "chain", "complete", "edges")
+LAW_NAMES = ("paper", "robust")
+
+
+class ConfigError(ValueError):
+    """A mission config problem, one line, naming the field."""
+
+
+@dataclass(frozen=True)
+class Mission:
+    name: str = "mission"
+    altitude_m: float = 1.0
+    arrival_radius_m: float = 0.05
+    spread_tolerance_s: float = 0.1
+
+
+@dataclass(frozen=True)
+class Control:
+    law: str = "robust"
+    k_theta: float = 100.0
+    rate_hz: float = 50.0  # 0: the law runs every simulator step
+    sync_enter_s: float = 1e-3
+    sync_leave_s: float = 0.05
+    margin_s: float = 0.0
+    count_tol_s: float = 0.25
+    lock_T_s: float = 0.5
+    pose_filter_s: float = 0.1
+    raise_deadband_s: float = 0.02
+    gap_tol_s: float = 0.05
+
+
+@dataclass(frozen=True)
+class Comms:
+    graph: str = "ring"
+    edges: tuple[tuple[int, int], ...] = ()
+    delay_s: float = 0.0
+    jitter_s: float = 0.0
+    loss: float = 0.0
+    peer_timeout_s: float = 1.0
+    max_plausible_s: float = 600.0  # no peer can make the team wait longer than this
+
+
+@dataclass(frozen=True)
+class Vehicle:
+    yaw_rate_lag_s: float = 0.0
+    velocity_lag_s: float = 0.0
+    pose_noise_m: float = 0.0
+    heading_noise_rad: float = 0.0
+
+
+@dataclass(frozen=True)
+class Sim:
+    dt_s: float = 0.001
+    t_max_s: float = 60.0
+    seed: int = 0
+
+
+@dataclass(frozen=True)
+class Avoidance:
+    enabled: bool = False
+    disk_radius_m: float = 0.5  # r_c; the safety circle is 2 r_c
+    trigger_distance_m: float = 0.0  # d_s; 0: the paper's bound plus 10 %
+
+
+@dataclass(frozen=True)
+class Generator:
+    kind: str = "random_disc"
+    n: int = 50
+    radius_m: float = 10.0
+    speed_min_m_s: float = 1.0
+    speed_max_m_s: float = 5.0
+    yaw_rate_min_rad_s: float = 1.0
+    yaw_rate_max_rad_s: float = 2.0
+    targets: str = "random"  # "random" (in the disc) or "common" (the origin)
+
+
+@dataclass(frozen=True)
+class Uav:
+    id: int
+    x_m: float
+    y_m: float
+    theta_rad: float
+    speed_m_s: float
+    max_yaw_rate_rad_s: float
+    target_x_m: float
+    target_y_m: float
+
+    @property
+    def rho_m(self) -> float:
+        return self.speed_m_s / self.max_yaw_rate_rad_s
+
+
+@dataclass(frozen=True)
+class MissionConfig:
+    mission: Mission = field(default_factory=Mission)
+    control: Control = field(default_factory=Control)
+    comms: Comms = field(default_factory=Comms)
+    vehicle: Vehicle = field(default_factory=Vehicle)
+    sim: Sim = field(default_factory=Sim)
+    avoidance: Avoidance = field(default_factory=Avoidance)
+    generator: Generator | None = None
+    uavs: tuple[Uav, ...] = ()
+    source: str = "<memory>"
+
+    @property
+    def n(self) -> int:
+        return len(self.uavs)
+
+    def index_of(self, uav_id: int) -> int:
+        for i, u in enumerate(self.uavs):
+            if u.id == uav_id:
+                return i
+        raise ConfigError(f"uav: no UAV with id {uav_id} (ids: {[u.id for u in self.uavs]})")
+
+    def edge_list(self) -> list[tuple[int, int]]:
+        """Undirected edges as index pairs (i, j), i != j."""
+        n = self.n
+        g = self.comms.graph
+        if n < 2:
+            return []
+        if g == "ring":
+            pairs = [(i, (i + 1) % n) for i in range(n)] if n > 2 else [(0, 1)]
+        elif g == "chain":
+            pairs = [(i, i + 1) for i in range(n - 1)]
+        elif g == "complete":
+            pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
+        else:
+            pairs = [(self.index_of(a), self.index_of(b)) for a, b in self.comms.edges]
+        return sorted({(min(a, b), max(a, b)) for a, b in pairs})
+
+    def neighbours(self, index: int) -> list[int]:
+        return sorted({b if a == index else a for a, b in self.edge_list() if index in (a, b)})
+
+
+# ---- parsing -------------------------------------------------------------------------------
+
+
+def _check_number(where: str, value: Any, kind: type) -> Any:
+    if kind is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: must be true or false, got {value!r}")
+        return value
+    if kind is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where}: must be an integer, got {value!r}")
+        return value
+    if kind is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise ConfigError(f"{where}: must be a number, got {value!r}")
+        if not math.isfinite(value):
+            raise ConfigError(f"{where}: must be finite, got {value!r}")
+        return float(value)
+    if kind is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: must be a string, got {value!r}")
+        return value
+    raise AssertionError(kind)
+
+
+_TYPES = {"float": float, "int": int, "bool": bool, "str": str}
+
+
+def _build(cls: type, table: Any, where: str) -> Any:
+    if not isinstance(table, dict):
+        raise ConfigError(f"{where}: must be a table, got {table!r}")
+    known = {f.name: f for f in fields(cls)}
+    unknown = sorted(set(table) - set(known))
+    if unknown:
+        raise ConfigError(f"{where}.{unknown[0]}: unknown key (known: {', '.join(sorted(known))})")
+    kwargs = {}
+    for name, f in known.items():
+        if name not in table:
+            continue
+        ftype = f.type if isinstance(f.type, str) else f.type.__name__
+        value = table[name]
+        if name == "edges":
+            kwargs[name] = _edges(value, f"{where}.edges")
+            continue
+        kwargs[name] = _check_number(f"{where}.{name}", value, _TYPES[ftype])
+    try:
+        return cls(**kwargs)
+    except TypeError as exc:  # a required field is missing
+        missing = [n for n, f in known.items() if n not in kwargs and _required(f)]
+        raise ConfigError(f"{where}.{missing[0] if missing else '?'}: missing required field") from exc
+
+
+def _required(f: Any) -> bool:
+    from dataclasses import MISSING
+
+    return f.default is MISSING and f.default_factory is MISSING
+
+
+def _edges(value: Any, where: str) -> tuple[tuple[int, int], ...]:
+    if not isinstance(value, list):
+        raise ConfigError(f"{where}: must be a list of [id, id] pairs")
+    out = []
+    for k, e in enumerate(value):
+        if not (isinstance(e, list) and len(e) == 2 and all(isinstance(x, int) and not isinstance(x, bool) for x in e)):
+            raise ConfigError(f"{where}[{k}]: must be a pair of UAV ids, got {e!r}")
+        out.append((e[0], e[1]))
+    return tuple(out)
+
+
+def _positive(where: str, value: float, strict: bool = True) -> None:
+    if (value <= 0) if strict else (value < 0):
+        raise ConfigError(f"{where}: must be {'> 0' if strict else '>= 0'}, got {value!r}")
+
+
+def _validate(cfg: MissionConfig) -> None:
+    m, c, k, v, s, a = cfg.mission, cfg.control, cfg.comms, cfg.vehicle, cfg.sim, cfg.avoidance
+    _positive("mission.arrival_radius_m", m.arrival_radius_m)
+    _positive("mission.spread_tolerance_s", m.spread_tolerance_s)
+    _positive("mission.altitude_m", m.altitude_m)
+    if c.law not in LAW_NAMES:
+        raise ConfigError(f"control.law: unknown law {c.law!r} (choose from {', '.join(LAW_NAMES)})")
+    _positive("control.k_theta", c.k_theta)
+    _positive("control.rate_hz", c.rate_hz, strict=False)
+    for name in ("sync_enter_s", "sync_leave_s", "margin_s", "count_tol_s", "lock_T_s", "pose_filter_s",
+                 "raise_deadband_s", "gap_tol_s"):
+        _positive(f"control.{name}", getattr(c, name), strict=False)
+    if c.sync_leave_s < c.sync_enter_s:
+        raise ConfigError("control.sync_leave_s: must be >= control.sync_enter_s")
+    if k.graph not in GRAPHS:
+        raise ConfigError(f"comms.graph: unknown graph {k.graph!r} (choose from {', '.join(GRAPHS)})")
+    if k.graph == "edges" and not k.edges:
+        raise ConfigError("comms.edges: graph = 'edges' needs a non-empty edge list")
+    for name in ("delay_s", "jitter_s"):
+        _positive(f"comms.{name}", getattr(k, name), strict=False)
+    if not 0.0 <= k.loss < 1.0:
+        raise ConfigError(f"comms.loss: must be in [0, 1), got {k.loss!r}")
+    _positive("comms.peer_timeout_s", k.peer_timeout_s)
+    _positive("comms.max_plausible_s", k.max_plausible_s)
+    for name in ("yaw_rate_lag_s", "velocity_lag_s", "pose_noise_m", "heading_noise_rad"):
+        _positive(f"vehicle.{name}", getattr(v, name), strict=False)
+    _positive("sim.dt_s", s.dt_s)
+    _positive("sim.t_max_s", s.t_max_s)
+    if c.rate_hz > 0 and 1.0 / c.rate_hz < s.dt_s * (1 - 1e-9):
+        raise ConfigError(f"control.rate_hz: period {1.0 / c.rate_hz} s is shorter than sim.dt_s {s.dt_s}")
+    _positive("avoidance.disk_radius_m", a.disk_radius_m)
+    _positive("avoidance.trigger_distance_m", a.trigger_distance_m, strict=False)
+    if not cfg.uavs:
+        raise ConfigError("uav: at least one [[uav]] (or a [generator]) is required")
+    seen: set[int] = set()
+    for i, u in enumerate(cfg.uavs):
+        if u.id in seen:
+            raise ConfigError(f"uav[{i}].id: duplicate id {u.id}")
+        seen.add(u.id)
+        if u.id < 0:
+            raise ConfigError(f"uav[{i}].id: must be >= 0, got {u.id}")
+        _positive(f"uav[{i}].speed_m_s", u.speed_m_s)
+        _positive(f"uav[{i}].max_yaw_rate_rad_s", u.max_yaw_rate_rad_s)
+    if k.graph == "edges":
+        for j, (a_id, b_id) in enumerate(k.edges):
+            for x in (a_id, b_id):
+                if x not in seen:
+                    raise ConfigError(f"comms.edges[{j}]: unknown UAV id {x}")
+            if a_id == b_id:
+                raise ConfigError(f"comms.edges[{j}]: an edge joins two different UAVs")
+
+
+def generate_uavs(gen: Generator, seed: int) -> tuple[Uav, ...]:
+    """Random starts (and targets) in a disc, as the paper's Sim 2; deterministic in ``seed``."""
+    if gen.kind != "random_disc":
+        raise ConfigError(f"generator.kind: unknown generator {gen.kind!r} (choose from random_disc)")
+    if gen.n < 1:
+        raise ConfigError(f"generator.n: must be >= 1, got {gen.n}")
+    if gen.targets not in ("random", "common"):
+        raise ConfigError(f"generator.targets: must be 'random' or 'common', got {gen.targets!r}")
+    for lo, hi, name in (
+        (gen.speed_min_m_s, gen.speed_max_m_s, "speed"),
+        (gen.yaw_rate_min_rad_s, gen.yaw_rate_max_rad_s, "yaw_rate"),
+    ):
+        if not 0 < lo <= hi:
+            raise ConfigError(f"generator.{name}_min: must satisfy 0 < min <= max, got {lo}, {hi}")
+    _positive("generator.radius_m", gen.radius_m)
+    rng = np.random.default_rng(seed)
+
+    def disc(k: int) -> np.ndarray:
+        rad = gen.radius_m * np.sqrt(rng.uniform(0, 1, k))
+        ang = rng.uniform(0, 2 * np.pi, k)
+        return np.stack([rad * np.cos(ang), rad * np.sin(ang)], axis=1)
+
+    start = disc(gen.n)
+    target = disc(gen.n) if gen.targets == "random" else np.zeros((gen.n, 2))
+    theta = rng.uniform(0, 2 * np.pi, gen.n)
+    v = rng.uniform(gen.speed_min_m_s, gen.speed_max_m_s, gen.n)
+    w = rng.uniform(gen.yaw_rate_min_rad_s, gen.yaw_rate_max_rad_s, gen.n)
+    return tuple(
+        Uav(i + 1, *map(float, (start[i, 0], start[i, 1], theta[i], v[i], w[i], target[i, 0], target[i, 1])))
+        for i in range(gen.n)
+    )
+
+
+def from_dict(data: dict[str, Any], source: str = "<memory>") -> MissionConfig:
+    """Build and validate a config from a parsed TOML document."""
+    if not isinstance(data, dict):
+        raise ConfigError("config: the document must be a TOML table")
+    allowed = {"mission", "control", "comms", "vehicle", "sim", "avoidance", "generator", "uav"}
+    unknown = sorted(set(data) - allowed)
+    if unknown:
+        raise ConfigError(f"{unknown[0]}: unknown section (known: {', '.join(sorted(allowed))})")
+    parts: dict[str, Any] = {}
+    for name, cls in (
+        ("mission", Mission),
+        ("control", Control),
+        ("comms", Comms),
+        ("vehicle", Vehicle),
+        ("sim", Sim),
+        ("avoidance", Avoidance),
+    ):
+        parts[name] = _build(cls, data.get(name, {}), name)
+    uav_list = data.get("uav", [])
+    if not isinstance(uav_list, list):
+        raise ConfigError("uav: must be an array of tables ([[uav]])")
+    uavs = tuple(_build(Uav, u, f"uav[{i}]") for i, u in enumerate(uav_list))
+    gen = None
+    if "generator" in data:
+        gen = _build(Generator, data["generator"], "generator")
+        if uavs:
+            raise ConfigError("generator: give either [[uav]] tables or a [generator], not both")
+        uavs = generate_uavs(gen, parts["sim"].seed)
+    cfg = MissionConfig(**parts, generator=gen, uavs=uavs, source=source)
+    _validate(cfg)
+    return cfg
+
+
+def parse_override(text: str) -> tuple[str, str, Any]:
+    """``section.key=value`` with a TOML value (bare words are taken as strings)."""
+    if "=" not in text or "." not in text.split("=", 1)[0]:
+        raise ConfigError(f"--set {text!r}: expected section.key=value")
+    path, raw = text.split("=", 1)
+    section, key = path.strip().split(".", 1)
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    return section, key, value
+
+
+def load(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> MissionConfig:
+    """Read, apply ``--set`` overrides, validate."""
+    p = Path(path)
+    try:
+        data = tomllib.loads(p.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{p}: no such config file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{p}: not valid TOML ({exc})") from None
+    for text in overrides:
+        section, key, value = parse_override(text)
+        if section == "uav":
+            raise ConfigError(f"--set {text!r}: per-UAV fields cannot be overridden, edit the file")
+        data.setdefault(section, {})
+        if not isinstance(data[section], dict):
+            raise ConfigError(f"--set {text!r}: {section} is not a table")
+        data[section][key] = value
+    return from_dict(data, source=str(p))
+
+
+def with_overrides(cfg: MissionConfig, **sections: dict[str, Any]) -> MissionConfig:
+    """A copy with some section fields replaced (validated again)."""
+    parts = {name: replace(getattr(cfg, name), **vals) for name, vals in sections.items()}
+    out = replace(cfg, **parts)
+    _validate(out)
+    return out

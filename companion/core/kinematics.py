@@ -1,0 +1,32 @@
+"""Unicycle kinematics (ENU): the one model of motion, used by the pose filter and the simulator."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from companion.core.xp import namespace
+
+
+def propagate(
+    x_m: Any, y_m: Any, theta_rad: Any, ds_m: Any, omega_cmd: Any, omega_act: Any, dt_s: float, lag_s: float
+) -> tuple[Any, Any, Any, Any]:
+    """Fly ``ds_m`` in ``dt_s`` with the yaw rate relaxing from omega_act to omega_cmd.
+
+    Returns (x, y, theta, yaw rate at the end). The heading is exact for a first-order lag
+    (time constant ``lag_s``, 0: none); the position follows the arc of the mean rate, which
+    is exact when the rate is constant.
+    """
+    xp = namespace(x_m, omega_cmd)
+    if lag_s > 0.0:
+        a = xp.exp(-dt_s / lag_s)
+        dth = omega_cmd * dt_s + (omega_act - omega_cmd) * lag_s * (1.0 - a)
+        w_end = omega_cmd + (omega_act - omega_cmd) * a
+    else:
+        dth = omega_cmd * dt_s
+        w_end = omega_cmd
+    ds = ds_m
+    small = xp.abs(dth) < 1e-9
+    safe = xp.where(small, 1.0, dth)
+    nx = x_m + xp.where(small, ds * xp.cos(theta_rad + 0.5 * dth), ds / safe * (xp.sin(theta_rad + dth) - xp.sin(theta_rad)))
+    ny = y_m + xp.where(small, ds * xp.sin(theta_rad + 0.5 * dth), -ds / safe * (xp.cos(theta_rad + dth) - xp.cos(theta_rad)))
+    return nx, ny, theta_rad + dth, w_end

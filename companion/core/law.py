@@ -1,0 +1,263 @@
+"""The simultaneous-arrival control law: the paper's (Section III) and a robust one.
+
+Both laws are pure functions ``step(obs, neighbour_max, state, cfg) -> (omega, value, state,
+counts)``: ``value`` is what the UAV broadcasts to its neighbours and ``neighbour_max`` the max of
+the fresh values it received (``-inf`` if none). They work on scalars (the companion) and numpy
+arrays (the simulator) alike. omega is ENU, rad/s, counter-clockwise positive.
+
+``law = "paper"``: T_i = L/v, T_i^d = max over neighbours *and itself*; the time-optimal
+bang-bang omega* inside the open region D or when synchronised, otherwise a saturated P law on
+the heading that puts the target at the bearing p_d = T^-1(T_i^d). The only additions are what
+it needs to run at all: the open D, self in the max, and a tolerance band with hysteresis on
+T_i = T_i^d (enter below ``sync_enter_s``, leave above ``sync_leave_s``); the literal switch
+chatters and never arrives. Every crossing of the arrival radius counts as an arrival.
+
+``law = "robust"`` (the default) keeps the paper's geometry but fixes what breaks it in flight:
+
+- *Epochs, not durations.* A UAV broadcasts a team deadline E (an absolute time, clocks
+  synchronised), not T_i. A message that arrives 100 ms late is still exactly right, where a
+  late T_j is 100 ms too large and ratchets the max around the ring.
+- *A deadline that only rises, and only when someone cannot make it.* E is the sticky max of
+  the neighbours' E and the UAV's own earliest feasible arrival epoch; the own epoch is
+  raised past the Schur gap when the deadline falls inside it (no path has such a length).
+- *Lag compensation.* Commands act through a first-order yaw-rate lag tau (and half a control
+  period of zero-order hold). The law evaluates everything at the pose the UAV will coast to,
+  heading theta + tau * omega_actual, with omega_actual from the lag model driven by its own
+  commands; its T already includes the lag, so the leader's epoch does not drift.
+- *One continuous law instead of a switch.* omega = sat(omega_ff + k_eff * sigma * (p - p_d)) with
+  p_d the bearing whose optimal path has exactly the length left to the deadline and a
+  feed-forward sigma * wbar * min(1, p_d / ramp) that equals omega* along that path. A UAV that is
+  exactly on time flies the optimal path; one that is early opens its bearing; nothing toggles.
+  The gain is capped for the sampled loop (k_eff <= 0.5 / dt).
+- *Hysteresis* on the turn side sigma near phi = 0 and on D membership (L jumps across D).
+- *Terminal lock.* Close to the end (T below ``lock_T_s``) and on time, a UAV freezes its
+  deadline: late rises can no longer throw it into a loop it cannot finish.
+- *Fly-through.* A crossing counts as an arrival only when the UAV is due (deadline within
+  ``count_tol_s``); an early crossing is flown through and the UAV comes back.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Any
+
+from companion.core.dubins import PI, bearing_for_length, heading_to_target, in_region, length_gap, path_length
+from companion.core.estimator import blend, gain
+from companion.core.kinematics import propagate
+from companion.core.xp import namespace, wrap_pi
+
+NEG_INF = float("-inf")
+
+
+@dataclass(frozen=True)
+class LawConfig:
+    """Tuning of both laws; times in seconds, angles in radians."""
+
+    law: str = "robust"
+    k_theta: float = 100.0
+    dt_s: float = 0.0  # control period (0: continuous)
+    yaw_lag_s: float = 0.0  # first-order yaw-rate lag the robust law compensates
+    sync_enter_s: float = 1e-3  # paper: enter synchronised mode below this |T^d - T|
+    sync_leave_s: float = 0.05  # paper: leave above this
+    margin_s: float = 0.0  # robust: aim this much before the deadline
+    count_tol_s: float = 0.25  # robust: a crossing counts if the deadline is this close
+    ff_ramp_rad: float = 0.05  # robust: feed-forward ramp width in bearing
+    side_hyst_rad: float = 0.02  # robust: keep the turn side until |phi| exceeds this
+    region_hyst: float = 0.02  # robust: D hysteresis, fraction of rho
+    lock_T_s: float = 0.5  # robust: terminal lock below this T (0: off)
+    unlock_s: float = 1.0  # robust: a lock this far past its deadline (a miss) is released
+    gap_tol_s: float = 0.05  # robust: arrive up to this early rather than loop past a Schur gap
+    pose_filter_s: float = 0.1  # robust: complementary pose filter time constant (0: off)
+    raise_deadband_s: float = 0.02  # robust: own epoch raises the deadline only past this
+    cliff_rad: float = 0.05  # robust: no opening of the bearing this close to the D boundary
+
+
+@dataclass
+class Obs:
+    """What one control tick sees (all ENU): pose estimate, target, vehicle limits, clock."""
+
+    x_m: Any
+    y_m: Any
+    theta_rad: Any
+    xt_m: Any
+    yt_m: Any
+    speed_m_s: Any
+    wbar_rad_s: Any
+    now_s: Any
+
+
+@dataclass
+class LawState:
+    """Per-UAV memory of the laws (scalars or arrays)."""
+
+    synced: Any = False
+    side: Any = 1.0
+    in_d: Any = False
+    deadline_s: Any = NEG_INF
+    locked: Any = False
+    lock_deadline_s: Any = NEG_INF
+    omega_act: Any = 0.0  # modelled yaw rate of the vehicle at the last tick
+    omega_cmd: Any = 0.0  # command sent at the last tick
+    est_x: Any = float("nan")  # pose filter estimate (NaN: not started)
+    est_y: Any = float("nan")
+    est_th: Any = float("nan")
+    p_guess: Any = None
+
+    @staticmethod
+    def initial(n: int | None = None) -> "LawState":
+        if n is None:
+            return LawState()
+        import numpy as np
+
+        return LawState(
+            synced=np.zeros(n, bool),
+            side=np.ones(n),
+            in_d=np.zeros(n, bool),
+            deadline_s=np.full(n, NEG_INF),
+            locked=np.zeros(n, bool),
+            lock_deadline_s=np.full(n, NEG_INF),
+            omega_act=np.zeros(n),
+            omega_cmd=np.zeros(n),
+            est_x=np.full(n, np.nan),
+            est_y=np.full(n, np.nan),
+            est_th=np.full(n, np.nan),
+            p_guess=None,
+        )
+
+
+def virtual_time(r_m: Any, phi_rad: Any, speed_m_s: Any, wbar_rad_s: Any) -> Any:
+    """T = L(r, phi; v / wbar) / v, the minimum time to the target."""
+    return path_length(r_m, phi_rad, speed_m_s / wbar_rad_s) / speed_m_s
+
+
+def optimal_rate(r_m: Any, phi_rad: Any, wbar_rad_s: Any, rho_m: Any) -> Any:
+    """Time-optimal bang-bang omega* (eq. 6, open D): towards outside D, away inside, 0 at phi = 0."""
+    xp = namespace(r_m, phi_rad, wbar_rad_s, rho_m)
+    sgn = xp.sign(phi_rad)
+    return xp.where(in_region(r_m, phi_rad, rho_m), -sgn * wbar_rad_s, sgn * wbar_rad_s)
+
+
+def paper_step(obs: Obs, neighbour_max: Any, state: LawState, cfg: LawConfig) -> tuple[Any, Any, LawState, Any]:
+    """Section III as printed (plus open D, self in the max, hysteresis). Broadcasts T_i."""
+    xp = namespace(obs.x_m, neighbour_max)
+    v, wbar = obs.speed_m_s, obs.wbar_rad_s
+    rho = v / wbar
+    r, phi = heading_to_target(obs.x_m, obs.y_m, obs.theta_rad, obs.xt_m, obs.yt_m)
+    t_own = path_length(r, phi, rho) / v
+    t_d = xp.maximum(t_own, neighbour_max)
+    lag = t_d - t_own
+    synced = xp.where(state.synced, lag <= cfg.sync_leave_s, lag <= cfg.sync_enter_s)
+    sigma = xp.where(phi >= 0.0, 1.0, -1.0)  # sgn(0) taken as +1 so phi = 0 can still open
+    p_d = bearing_for_length(r, v * t_d, rho)
+    omega_p = xp.clip(cfg.k_theta * wrap_pi(phi - sigma * p_d, xp), -wbar, wbar)
+    use_opt = xp.logical_or(in_region(r, phi, rho), synced)
+    omega = xp.where(use_opt, optimal_rate(r, phi, wbar, rho), omega_p)
+    return omega, t_own, replace(state, synced=synced), xp.logical_or(synced, True)
+
+
+def robust_step(obs: Obs, neighbour_max: Any, state: LawState, cfg: LawConfig) -> tuple[Any, Any, LawState, Any]:
+    """The default law (see the module docstring). Broadcasts the team deadline epoch E."""
+    xp = namespace(obs.x_m, neighbour_max)
+    v, wbar, now = obs.speed_m_s, obs.wbar_rad_s, obs.now_s
+    rho = v / wbar
+    tau = cfg.yaw_lag_s
+    dt = cfg.dt_s
+    # Pose filter: propagate the last estimate with the commanded motion, blend the measurement.
+    dt_model = dt if dt > 0.0 else 1e-3
+    ex, ey, eth, w_a = propagate(
+        state.est_x, state.est_y, state.est_th, v * dt_model, state.omega_cmd, state.omega_act, dt_model, tau
+    )
+    alpha = gain(dt_model, cfg.pose_filter_s)
+    fresh = ex != ex  # NaN: first tick, take the measurement
+    ex = xp.where(fresh, obs.x_m, blend(ex, obs.x_m, alpha))
+    ey = xp.where(fresh, obs.y_m, blend(ey, obs.y_m, alpha))
+    eth = xp.where(fresh, obs.theta_rad, blend(eth, obs.theta_rad, alpha, angle=True))
+    # Where the commands of this tick start to act: coast through the lag and half a ZOH period.
+    horizon = tau + 0.5 * dt
+    theta_p = eth + tau * w_a
+    theta_m = eth + 0.5 * tau * w_a
+    x_p = ex + v * horizon * xp.cos(theta_m)
+    y_p = ey + v * horizon * xp.sin(theta_m)
+    r, phi = heading_to_target(x_p, y_p, theta_p, obs.xt_m, obs.yt_m)
+    p = xp.abs(phi)
+    length = path_length(r, phi, rho)
+    own_epoch = now + horizon + length / v
+
+    # Team deadline: sticky max; own epoch raised past the Schur gap if the deadline is in it.
+    base = xp.maximum(state.deadline_s, neighbour_max)
+    # Noise must not ratchet the sticky max: the own epoch counts once the deadline is set
+    # only when it exceeds it by the deadband (then fully, so the UAV is on time again).
+    own_epoch = xp.where(own_epoch > base + cfg.raise_deadband_s, own_epoch, NEG_INF)
+    cand = xp.maximum(base, own_epoch)
+    gap_lo, gap_hi = length_gap(r, rho)
+    need = v * (cand - now - horizon)
+    in_gap = xp.logical_and(
+        xp.logical_and(length <= gap_lo, gap_lo + v * cfg.gap_tol_s < need), need < gap_hi
+    )
+    own_epoch = xp.where(in_gap, now + horizon + gap_hi / v + 1e-6, own_epoch)
+    # A locked UAV (see below) keeps its own epoch out of the team deadline: in the last
+    # instants the coast prediction can pass the target and L jumps to ~2 pi rho. It unlocks
+    # and speaks again only once its deadline is ``unlock_s`` past (it missed).
+    missed = xp.logical_and(state.locked, now > state.lock_deadline_s + cfg.unlock_s)
+    locked_prev = xp.logical_and(state.locked, xp.logical_not(missed))
+    own_epoch = xp.where(locked_prev, NEG_INF, own_epoch)
+    deadline = xp.maximum(xp.maximum(state.deadline_s, neighbour_max), own_epoch)
+
+    use = xp.where(locked_prev, state.lock_deadline_s, deadline)
+    slack = use - now - horizon - length / v  # > 0: early, must lose this much time
+
+    # Side of the target with hysteresis (phi ~ 0 must not flip the turn direction).
+    side = xp.where(phi > cfg.side_hyst_rad, 1.0, xp.where(phi < -cfg.side_hyst_rad, -1.0, state.side))
+    # D membership with hysteresis (L jumps across its boundary).
+    margin = r - 2.0 * rho * xp.sin(p)
+    band = cfg.region_hyst * rho
+    in_d = xp.where(state.in_d, margin < band, margin < -band)
+
+    need = v * (use - now - horizon - cfg.margin_s)
+    # Locked: home on the target along the optimal path; a few ms of slack are not worth the
+    # bearing offsets that absorbing them takes at short range (they make it miss the disc).
+    need = xp.where(locked_prev, xp.minimum(need, length), need)
+    p_d = bearing_for_length(r, need, rho, state.p_guess)
+    # Cliff guard: on the low branch with the bearing near p_b = asin(r / 2 rho), opening it
+    # further drops the target inside the turning circle (L jumps by ~2 pi rho: a forced
+    # loop). Never open the bearing there; arrive up to gap_tol_s early instead.
+    p_b = xp.arcsin(xp.clip(r / (2.0 * rho), 0.0, 1.0))
+    cliff = xp.logical_and(
+        xp.logical_and(r < 2.0 * rho, p_b - p < cfg.cliff_rad), need < gap_lo + v * cfg.gap_tol_s
+    )
+    p_d = xp.where(xp.logical_and(cliff, p < 0.5 * PI), xp.minimum(p_d, p), p_d)
+    reachable = need < path_length(r, PI + 0.0 * r, rho)
+    ramp = xp.clip(p_d / cfg.ff_ramp_rad, 0.0, 1.0)
+    omega_ff = xp.where(reachable, side * wbar * ramp, 0.0)
+    k_eff = cfg.k_theta if dt <= 0.0 else min(cfg.k_theta, 0.5 / dt)
+    omega_p = xp.clip(omega_ff + k_eff * side * (p - p_d), -wbar, wbar)
+    omega = xp.where(in_d, -side * wbar, omega_p)
+    lock_now = xp.logical_and(
+        xp.logical_and(length / v < cfg.lock_T_s, xp.abs(slack) < 0.05), xp.logical_not(locked_prev)
+    )
+    locked = xp.logical_or(locked_prev, lock_now)
+    lock_deadline = xp.where(lock_now, use, state.lock_deadline_s)
+    counts = (use - now) <= length / v + cfg.count_tol_s
+    new = LawState(
+        synced=xp.abs(slack) < 0.05,
+        side=side,
+        in_d=in_d,
+        deadline_s=deadline,
+        locked=locked,
+        lock_deadline_s=lock_deadline,
+        omega_act=w_a,
+        omega_cmd=omega,
+        est_x=ex,
+        est_y=ey,
+        est_th=eth,
+        p_guess=p_d,
+    )
+    return omega, deadline, new, counts
+
+
+LAWS = {"paper": paper_step, "robust": robust_step}
+
+
+def step(obs: Obs, neighbour_max: Any, state: LawState, cfg: LawConfig) -> tuple[Any, Any, LawState, Any]:
+    """Dispatch to the configured law."""
+    return LAWS[cfg.law](obs, neighbour_max, state, cfg)

@@ -1,0 +1,37 @@
+"""How simultaneous an arrival was, and the best any law could do (ALGORITHM.md, "Measuring").
+
+All from the true state. At the first counted arrival, with d_i the distance of UAV i to its
+target and R the arrival radius: spread_m = max_i d_i - R (two UAVs: the paper's |r1 - r2|) and
+spread_s = max_i max(0, d_i - R) / v_i, how long the last UAV still needs flying straight.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from companion.core.dubins import length_gap, path_length
+
+
+def spread(dist_m: np.ndarray, speed_m_s: np.ndarray, radius_m: float) -> tuple[float, float]:
+    """(spread_m, spread_s) at the first arrival."""
+    out = np.maximum(dist_m - radius_m, 0.0)
+    return float(np.max(dist_m) - radius_m), float(np.max(out / speed_m_s))
+
+
+def lower_bound(r_m: np.ndarray, phi_rad: np.ndarray, speed_m_s: np.ndarray, rho_m: np.ndarray) -> tuple[float, float]:
+    """(max_i T_i(0), that time raised past every UAV's Schur gap).
+
+    No UAV can arrive at a time inside its gap, so while some UAV's gap holds the candidate
+    time, the candidate moves to the gap's upper end (repeated until none holds it).
+    """
+    t0 = path_length(r_m, phi_rad, rho_m) / speed_m_s
+    t = float(np.max(t0))
+    lo, hi = length_gap(r_m, rho_m)
+    lo_t, hi_t = lo / speed_m_s, hi / speed_m_s
+    on_low_branch = t0 <= lo_t + 1e-12  # the gap binds only a UAV that could be early
+    for _ in range(len(t0) + 1):
+        holding = on_low_branch & (lo_t < t) & (t < hi_t)
+        if not holding.any():
+            break
+        t = float(np.max(hi_t[holding]))
+    return float(np.max(t0)), t

@@ -1,0 +1,281 @@
+"""Vectorised kinematic swarm simulator: N unicycles, the real core law, a lossy delayed network.
+
+It calls exactly the functions the companion calls (``companion.core.law.step``, the consensus
+max, avoidance); only the world around them is simulated:
+
+- unicycle kinematics integrated exactly over each step (constant rate: an arc), with
+  first-order yaw-rate and speed lags integrated exactly too;
+- the law runs at ``control.rate_hz`` (0: every step) and its command is held in between;
+- each directed link delays messages by ``delay_s`` + U(0, ``jitter_s``), drops them with
+  probability ``loss``; a receiver keeps the freshest; values older than the peer timeout
+  are ignored;
+- the law sees the pose through Gaussian noise (``pose_noise_m``, ``heading_noise_rad``);
+- UAVs start at their speed (the SITL engine starts them from hover).
+
+A UAV whose law counts a crossing of the arrival radius has arrived: it stops (hovers) and stops
+broadcasting; its neighbours forget it after the peer timeout. The run ends when all have arrived or at ``t_max_s``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields
+
+import numpy as np
+
+from companion.config import MissionConfig
+from companion.core import avoidance, consensus
+from companion.core.dubins import heading_to_target, path_length
+from companion.core.kinematics import propagate
+from companion.core.law import LawConfig, LawState, Obs, step
+from companion.core.metrics import lower_bound, spread
+
+
+@dataclass
+class History:
+    t_s: list[float] = field(default_factory=list)
+    x_m: list[np.ndarray] = field(default_factory=list)
+    y_m: list[np.ndarray] = field(default_factory=list)
+    T_s: list[np.ndarray] = field(default_factory=list)
+    r_m: list[np.ndarray] = field(default_factory=list)
+    omega: list[np.ndarray] = field(default_factory=list)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {k: np.asarray(getattr(self, k)) for k in ("t_s", "x_m", "y_m", "T_s", "r_m", "omega")}
+
+
+@dataclass
+class SimResult:
+    summary: dict
+    history: History | None
+    steps: int
+    robot_steps: int
+
+
+def law_config(cfg: MissionConfig) -> LawConfig:
+    """The law's tuning from a mission config: one place, used by sim and fly alike."""
+    c = cfg.control
+    dt = 1.0 / c.rate_hz if c.rate_hz > 0 else cfg.sim.dt_s
+    return LawConfig(
+        law=c.law,
+        k_theta=c.k_theta,
+        dt_s=dt,
+        yaw_lag_s=cfg.vehicle.yaw_rate_lag_s,
+        sync_enter_s=c.sync_enter_s,
+        sync_leave_s=c.sync_leave_s,
+        margin_s=c.margin_s,
+        count_tol_s=c.count_tol_s,
+        lock_T_s=c.lock_T_s,
+        pose_filter_s=c.pose_filter_s,
+        raise_deadband_s=c.raise_deadband_s,
+        gap_tol_s=c.gap_tol_s,
+    )
+
+
+class _Network:
+    """Directed links with a delay line; per-link freshest received value."""
+
+    def __init__(self, cfg: MissionConfig, dt_s: float, rng: np.random.Generator) -> None:
+        pairs = cfg.edge_list()
+        src = [a for a, b in pairs] + [b for a, b in pairs]
+        dst = [b for a, b in pairs] + [a for a, b in pairs]
+        self.src = np.asarray(src, dtype=np.int64)
+        self.dst = np.asarray(dst, dtype=np.int64)
+        e = len(self.src)
+        k = cfg.comms
+        self.delay_s, self.jitter_s, self.loss = k.delay_s, k.jitter_s, k.loss
+        self.timeout_s = k.peer_timeout_s
+        self.dt = dt_s
+        self.slots = int(math.ceil((k.delay_s + k.jitter_s) / dt_s)) + 3
+        self.buf_val = np.full((self.slots, e), -np.inf)
+        self.buf_stamp = np.full((self.slots, e), -np.inf)
+        self.val = np.full(e, -np.inf)
+        self.stamp = np.full(e, -np.inf)
+        self.received = np.full(e, -np.inf)
+        self.rng = rng
+        self.sent = 0
+        self.lost = 0
+
+    def deliver(self, step_i: int, now_s: float) -> None:
+        s = step_i % self.slots
+        fresh = self.buf_stamp[s] > self.stamp
+        if fresh.any():
+            self.val[fresh] = self.buf_val[s, fresh]
+            self.stamp[fresh] = self.buf_stamp[s, fresh]
+            self.received[fresh] = now_s
+        self.buf_val[s] = -np.inf
+        self.buf_stamp[s] = -np.inf
+
+    def send(self, step_i: int, now_s: float, values: np.ndarray, senders: np.ndarray) -> None:
+        """Each UAV in ``senders`` (mask) broadcasts ``values`` to its out-links."""
+        on = senders[self.src]
+        e = int(on.sum())
+        if e == 0:
+            return
+        idx = np.nonzero(on)[0]
+        keep = self.rng.random(e) >= self.loss if self.loss > 0 else np.ones(e, bool)
+        self.sent += e
+        self.lost += int(e - keep.sum())
+        idx = idx[keep]
+        lat = np.full(len(idx), self.delay_s)
+        if self.jitter_s > 0:
+            lat += self.rng.random(len(idx)) * self.jitter_s
+        steps = np.maximum(1, np.ceil(lat / self.dt - 1e-9).astype(np.int64))
+        slot = (step_i + steps) % self.slots
+        newer = now_s > self.buf_stamp[slot, idx]
+        slot, idx = slot[newer], idx[newer]
+        self.buf_val[slot, idx] = values[self.src[idx]]
+        self.buf_stamp[slot, idx] = now_s
+
+    def neighbour_max(self, n: int, now_s: float) -> np.ndarray:
+        return consensus.edge_max(np.full(n, -np.inf), self.dst, self.val, self.received, now_s, self.timeout_s)
+
+
+def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> SimResult:
+    """Fly the mission in the kinematic world; returns the summary of ``companion sim --json``."""
+    u = cfg.uavs
+    n = len(u)
+    dt = cfg.sim.dt_s
+    rng = np.random.default_rng(cfg.sim.seed)
+    x = np.array([a.x_m for a in u])
+    y = np.array([a.y_m for a in u])
+    th = np.array([a.theta_rad for a in u])
+    v_cmd = np.array([a.speed_m_s for a in u])
+    wbar = np.array([a.max_yaw_rate_rad_s for a in u])
+    xt = np.array([a.target_x_m for a in u])
+    yt = np.array([a.target_y_m for a in u])
+    rho = v_cmd / wbar
+    v_act = v_cmd.copy()
+    w_act = np.zeros(n)
+    w_cmd = np.zeros(n)
+    lcfg = law_config(cfg)
+    state = LawState.initial(n)
+    net = _Network(cfg, dt, rng)
+    radius = cfg.mission.arrival_radius_m
+    veh = cfg.vehicle
+    av = cfg.avoidance
+    every = max(1, int(round(1.0 / (cfg.control.rate_hz * dt)))) if cfg.control.rate_hz > 0 else 1
+
+    r0, phi0 = heading_to_target(x, y, th, xt, yt)
+    t0_each = path_length(r0, phi0, rho) / v_cmd
+    max_t0, lb = lower_bound(r0, phi0, v_cmd, rho)
+
+    active = np.ones(n, bool)
+    inside = np.hypot(x - xt, y - yt) <= radius
+    counts = np.zeros(n, bool)
+    t_arrive = np.full(n, np.nan)
+    fly_throughs = 0
+    t_first = None
+    d_first = None
+    min_sep = np.inf
+    steps_total = int(math.ceil(cfg.sim.t_max_s / dt))
+    hist = History() if record else None
+    rec_every = max(1, steps_total // max_samples)
+    a_v = math.exp(-dt / veh.velocity_lag_s) if veh.velocity_lag_s > 0 else 0.0
+    robot_steps = 0
+    k = 0
+    for k in range(steps_total):
+        now = k * dt
+        net.deliver(k, now)
+        if k % every == 0:
+            xm, ym, thm = x, y, th
+            if veh.pose_noise_m > 0:
+                xm = x + rng.normal(0.0, veh.pose_noise_m, n)
+                ym = y + rng.normal(0.0, veh.pose_noise_m, n)
+            if veh.heading_noise_rad > 0:
+                thm = th + rng.normal(0.0, veh.heading_noise_rad, n)
+            obs = Obs(xm, ym, thm, xt, yt, v_cmd, wbar, now)
+            omega, value, new_state, cnt = step(obs, net.neighbour_max(n, now), state, lcfg)
+            if av.enabled:
+                trig = avoidance.triggered(xm, ym, thm, v_cmd, rho, av.disk_radius_m, av.trigger_distance_m, active)
+                omega = np.where(trig, wbar, omega)
+            # Arrived UAVs keep their memory and their last broadcast, and stop commanding.
+            state = _merge(state, new_state, active)
+            w_cmd = np.where(active, omega, 0.0)
+            counts = np.broadcast_to(cnt, (n,)) & active
+            net.send(k, now, np.broadcast_to(value, (n,)), active)
+        # Integrate one step exactly (arcs; first-order lags in closed form).
+        if a_v > 0:
+            ds = v_cmd * dt + (v_act - v_cmd) * veh.velocity_lag_s * (1.0 - a_v)
+            v_act = v_cmd + (v_act - v_cmd) * a_v
+        else:
+            ds = v_cmd * dt
+        ds = np.where(active, ds, 0.0)
+        x, y, th, w_act = propagate(x, y, th, ds, w_cmd, w_act, dt, veh.yaw_rate_lag_s)
+        robot_steps += int(active.sum())
+        t = now + dt
+        d = np.hypot(x - xt, y - yt)
+        now_in = (d <= radius) & active
+        arrive = now_in & counts
+        fly_throughs += int((now_in & ~inside & ~counts).sum())
+        inside = d <= radius
+        if arrive.any():
+            if t_first is None:
+                t_first = t
+                d_first = d.copy()
+            t_arrive[arrive] = t
+            active &= ~arrive
+        if av.enabled and n > 1:
+            moving = active
+            if moving.sum() >= 2:
+                px, py = x[moving], y[moving]
+                sep = np.hypot(px[:, None] - px[None, :], py[:, None] - py[None, :])
+                np.fill_diagonal(sep, np.inf)
+                min_sep = min(min_sep, float(sep.min()))
+        if record and k % rec_every == 0:
+            r_true, phi_true = heading_to_target(x, y, th, xt, yt)
+            hist.t_s.append(t)
+            hist.x_m.append(x.copy())
+            hist.y_m.append(y.copy())
+            hist.T_s.append(path_length(r_true, phi_true, rho) / v_cmd)
+            hist.r_m.append(r_true)
+            hist.omega.append(w_act.copy())
+        if not active.any():
+            break
+    t_end = (k + 1) * dt
+    arrived = int(np.isfinite(t_arrive).sum())
+    if t_first is not None:
+        s_m, s_s = spread(d_first, v_cmd, radius)
+        ratio = t_first / lb
+    else:
+        s_m = s_s = ratio = None
+    ok = arrived == n and s_s is not None and s_s <= cfg.mission.spread_tolerance_s
+    summary = {
+        "mission": cfg.mission.name,
+        "law": cfg.control.law,
+        "engine": "kinematic",
+        "n": n,
+        "arrived": arrived,
+        "fly_throughs": fly_throughs,
+        "t_first_s": t_first,
+        "t_last_s": float(np.nanmax(t_arrive)) if arrived else t_end,
+        "max_T0_s": max_t0,
+        "lower_bound_s": lb,
+        "ratio": ratio,
+        "spread_m": s_m,
+        "spread_s": s_s,
+        "ok": bool(ok),
+        "messages_sent": net.sent,
+        "messages_lost": net.lost,
+        "uavs": [
+            {
+                "id": a.id,
+                "T0_s": float(t0_each[i]),
+                "t_arrive_s": None if np.isnan(t_arrive[i]) else float(t_arrive[i]),
+                "r_at_first_m": None if d_first is None else float(d_first[i]),
+            }
+            for i, a in enumerate(u)
+        ],
+    }
+    if av.enabled:
+        summary["min_separation_m"] = None if math.isinf(min_sep) else min_sep
+    return SimResult(summary, hist, k + 1, robot_steps)
+
+
+def _merge(old: LawState, new: LawState, active: np.ndarray) -> LawState:
+    """Take the new law state for active UAVs only."""
+    out = {}
+    for f in fields(LawState):
+        a, b = getattr(new, f.name), getattr(old, f.name)
+        out[f.name] = a if a is None or b is None else np.where(active, a, b)
+    return LawState(**out)
