@@ -173,7 +173,10 @@ def robust_step(obs: Obs, neighbour_max: Any, state: LawState, cfg: LawConfig) -
     ey = xp.where(fresh, obs.y_m, blend(ey, obs.y_m, alpha))
     eth = xp.where(fresh, obs.theta_rad, blend(eth, obs.theta_rad, alpha, angle=True))
     # Where the commands of this tick start to act: coast through the lag and half a ZOH period.
-    horizon = tau + 0.5 * dt
+    # Near the target the position prediction must not fly past it (L would jump to ~2 pi
+    # rho behind it): the horizon shrinks to half the remaining distance.
+    r_now = xp.hypot(obs.xt_m - ex, obs.yt_m - ey)
+    horizon = xp.minimum(tau + 0.5 * dt, 0.5 * r_now / v)
     theta_p = eth + tau * w_a
     theta_m = eth + 0.5 * tau * w_a
     x_p = ex + v * horizon * xp.cos(theta_m)
