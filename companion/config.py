@@ -235,8 +235,16 @@ def _validate(cfg: MissionConfig) -> None:
         raise ConfigError(f"control.law: unknown law {c.law!r} (choose from {', '.join(LAW_NAMES)})")
     _positive("control.k_theta", c.k_theta)
     _positive("control.rate_hz", c.rate_hz, strict=False)
-    for name in ("sync_enter_s", "sync_leave_s", "margin_s", "count_tol_s", "lock_T_s", "pose_filter_s",
-                 "raise_deadband_s", "gap_tol_s"):
+    for name in (
+        "sync_enter_s",
+        "sync_leave_s",
+        "margin_s",
+        "count_tol_s",
+        "lock_T_s",
+        "pose_filter_s",
+        "raise_deadband_s",
+        "gap_tol_s",
+    ):
         _positive(f"control.{name}", getattr(c, name), strict=False)
     if c.sync_leave_s < c.sync_enter_s:
         raise ConfigError("control.sync_leave_s: must be >= control.sync_enter_s")

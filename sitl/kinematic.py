@@ -58,6 +58,7 @@ def law_config(cfg: MissionConfig) -> LawConfig:
     dt = 1.0 / c.rate_hz if c.rate_hz > 0 else cfg.sim.dt_s
     return LawConfig(
         law=c.law,
+        expect_peers=cfg.n > 1,
         k_theta=c.k_theta,
         dt_s=dt,
         yaw_lag_s=cfg.vehicle.yaw_rate_lag_s,
@@ -173,6 +174,7 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
     rec_every = max(1, steps_total // max_samples)
     a_v = math.exp(-dt / veh.velocity_lag_s) if veh.velocity_lag_s > 0 else 0.0
     robot_steps = 0
+    track_sep = 1 < n <= 100  # O(N^2) per step: only for teams that share airspace
     k = 0
     for k in range(steps_total):
         now = k * dt
@@ -215,7 +217,7 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
                 d_first = d.copy()
             t_arrive[arrive] = t
             active &= ~arrive
-        if av.enabled and n > 1:
+        if track_sep:
             moving = active
             if moving.sum() >= 2:
                 px, py = x[moving], y[moving]
@@ -267,7 +269,7 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
             for i, a in enumerate(u)
         ],
     }
-    if av.enabled:
+    if track_sep:
         summary["min_separation_m"] = None if math.isinf(min_sep) else min_sep
     return SimResult(summary, hist, k + 1, robot_steps)
 

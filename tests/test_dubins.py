@@ -11,18 +11,16 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from brute_dubins import relaxed_length
 from companion.dubins import bearing_for_length, in_region, length_gap, path_length
+from sitl.reference_dubins import relaxed_length
 
-REF = Path(__file__).resolve().parents[2] / "shared" / "reference" / "relaxed_dubins_points.csv"
+REF = Path(__file__).resolve().parent / "data" / "relaxed_dubins_points.csv"  # copy of shared/reference
 
 
 @pytest.mark.parametrize("rho", [0.5, 1.0, 2.0])
 def test_dense_grid_matches_brute_force(rho: float) -> None:
     r = np.concatenate([np.linspace(1e-3, 4.0 * rho + 3.0, 55), [1e-4, 2 * rho - 1e-3, 2 * rho + 1e-3]])
-    phi = np.concatenate(
-        [np.linspace(-np.pi, np.pi, 57), [1e-7, -1e-7, 1e-3, np.pi - 1e-7, -np.pi + 1e-7, np.pi / 2]]
-    )
+    phi = np.concatenate([np.linspace(-np.pi, np.pi, 57), [1e-7, -1e-7, 1e-3, np.pi - 1e-7, -np.pi + 1e-7, np.pi / 2]])
     rr, pp = (a.ravel() for a in np.meshgrid(r, phi))
     # Exactly on the circle r = 2 rho sin|phi| floating-point rounding decides which side a
     # point is on and L jumps there by ~2 pi rho; those points are tested on their own below.

@@ -101,9 +101,7 @@ def _cs_with_slope(r: Any, p: Any, rho: Any, xp: Any) -> tuple[Any, Any]:
     return rho * psi + t, slope
 
 
-def bearing_for_length(
-    r_m: Any, length_m: Any, rho_m: Any, guess_rad: Any = None, tol_m: float = 1e-10
-) -> Any:
+def bearing_for_length(r_m: Any, length_m: Any, rho_m: Any, guess_rad: Any = None, tol_m: float = 1e-10) -> Any:
     """|phi| in [0, pi] on the curvature-feasible branch with L(r, |phi|) = length.
 
     Below r it returns 0 (fly straight), above L(r, pi) it returns pi (fly away); inside the

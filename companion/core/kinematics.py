@@ -27,6 +27,10 @@ def propagate(
     ds = ds_m
     small = xp.abs(dth) < 1e-9
     safe = xp.where(small, 1.0, dth)
-    nx = x_m + xp.where(small, ds * xp.cos(theta_rad + 0.5 * dth), ds / safe * (xp.sin(theta_rad + dth) - xp.sin(theta_rad)))
-    ny = y_m + xp.where(small, ds * xp.sin(theta_rad + 0.5 * dth), -ds / safe * (xp.cos(theta_rad + dth) - xp.cos(theta_rad)))
+    nx = x_m + xp.where(
+        small, ds * xp.cos(theta_rad + 0.5 * dth), ds / safe * (xp.sin(theta_rad + dth) - xp.sin(theta_rad))
+    )
+    ny = y_m + xp.where(
+        small, ds * xp.sin(theta_rad + 0.5 * dth), -ds / safe * (xp.cos(theta_rad + dth) - xp.cos(theta_rad))
+    )
     return nx, ny, theta_rad + dth, w_end

@@ -54,6 +54,7 @@ class LawConfig:
     """Tuning of both laws; times in seconds, angles in radians."""
 
     law: str = "robust"
+    expect_peers: bool = True  # False for a UAV without neighbours (a team of one)
     k_theta: float = 100.0
     dt_s: float = 0.0  # control period (0: continuous)
     yaw_lag_s: float = 0.0  # first-order yaw-rate lag the robust law compensates
@@ -104,7 +105,7 @@ class LawState:
     p_guess: Any = None
 
     @staticmethod
-    def initial(n: int | None = None) -> "LawState":
+    def initial(n: int | None = None) -> LawState:
         if n is None:
             return LawState()
         import numpy as np
@@ -194,9 +195,7 @@ def robust_step(obs: Obs, neighbour_max: Any, state: LawState, cfg: LawConfig) -
     cand = xp.maximum(base, own_epoch)
     gap_lo, gap_hi = length_gap(r, rho)
     need = v * (cand - now - horizon)
-    in_gap = xp.logical_and(
-        xp.logical_and(length <= gap_lo, gap_lo + v * cfg.gap_tol_s < need), need < gap_hi
-    )
+    in_gap = xp.logical_and(xp.logical_and(length <= gap_lo, gap_lo + v * cfg.gap_tol_s < need), need < gap_hi)
     own_epoch = xp.where(in_gap, now + horizon + gap_hi / v + 1e-6, own_epoch)
     # A locked UAV (see below) keeps its own epoch out of the team deadline: in the last
     # instants the coast prediction can pass the target and L jumps to ~2 pi rho. It unlocks
@@ -225,9 +224,7 @@ def robust_step(obs: Obs, neighbour_max: Any, state: LawState, cfg: LawConfig) -
     # further drops the target inside the turning circle (L jumps by ~2 pi rho: a forced
     # loop). Never open the bearing there; arrive up to gap_tol_s early instead.
     p_b = xp.arcsin(xp.clip(r / (2.0 * rho), 0.0, 1.0))
-    cliff = xp.logical_and(
-        xp.logical_and(r < 2.0 * rho, p_b - p < cfg.cliff_rad), need < gap_lo + v * cfg.gap_tol_s
-    )
+    cliff = xp.logical_and(xp.logical_and(r < 2.0 * rho, p_b - p < cfg.cliff_rad), need < gap_lo + v * cfg.gap_tol_s)
     p_d = xp.where(xp.logical_and(cliff, p < 0.5 * PI), xp.minimum(p_d, p), p_d)
     reachable = need < path_length(r, PI + 0.0 * r, rho)
     ramp = xp.clip(p_d / cfg.ff_ramp_rad, 0.0, 1.0)
@@ -235,12 +232,15 @@ def robust_step(obs: Obs, neighbour_max: Any, state: LawState, cfg: LawConfig) -
     k_eff = cfg.k_theta if dt <= 0.0 else min(cfg.k_theta, 0.5 / dt)
     omega_p = xp.clip(omega_ff + k_eff * side * (p - p_d), -wbar, wbar)
     omega = xp.where(in_d, -side * wbar, omega_p)
+    # Until a UAV has heard its team its deadline is only its own: no lock, no arrival.
+    heard = xp.logical_or(neighbour_max > NEG_INF, not cfg.expect_peers)
     lock_now = xp.logical_and(
-        xp.logical_and(length / v < cfg.lock_T_s, xp.abs(slack) < 0.05), xp.logical_not(locked_prev)
+        xp.logical_and(length / v < cfg.lock_T_s, xp.abs(slack) < 0.05),
+        xp.logical_and(xp.logical_not(locked_prev), heard),
     )
     locked = xp.logical_or(locked_prev, lock_now)
     lock_deadline = xp.where(lock_now, use, state.lock_deadline_s)
-    counts = (use - now) <= length / v + cfg.count_tol_s
+    counts = xp.logical_and((use - now) <= length / v + cfg.count_tol_s, xp.logical_or(heard, locked))
     new = LawState(
         synced=xp.abs(slack) < 0.05,
         side=side,

@@ -1,4 +1,4 @@
-"""Independent brute force for the relaxed Dubins length, used only by the tests.
+"""Independent brute force for the relaxed Dubins length: the oracle of the tests and the bench.
 
 A standard six-word Dubins solver (LSL, RSR, LSR, RSL, RLR, LRL; Shkel & Lumelsky's closed
 forms) gives the shortest path to a *pose*; the relaxed length is its minimum over the terminal

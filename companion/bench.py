@@ -1,0 +1,94 @@
+"""``companion bench``: speed figures, printed, never asserted.
+
+Targets (issue 2): closed-form L >= 1000x faster than the brute force; a scalar controller step
+<= 20 us (median); the simulator >= 5e6 robot-steps/s at N = 10,000 on one core.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from companion.config import Generator, MissionConfig, Sim, generate_uavs, with_overrides
+from companion.core.dubins import path_length
+from companion.core.law import LawConfig, LawState, Obs, step
+
+
+def _rate(fn, n_items: int, min_time_s: float = 0.3) -> float:
+    """Items per second of ``fn`` (repeated until ``min_time_s`` elapsed)."""
+    reps, t0 = 0, time.perf_counter()
+    while True:
+        fn()
+        reps += 1
+        dt = time.perf_counter() - t0
+        if dt >= min_time_s:
+            return reps * n_items / dt
+
+
+def bench_length(quick: bool) -> None:
+    from sitl.reference_dubins import relaxed_length
+
+    rng = np.random.default_rng(0)
+    n = 100_000
+    r = rng.uniform(0.0, 10.0, n)
+    phi = rng.uniform(-math.pi, math.pi, n)
+    closed = _rate(lambda: path_length(r, phi, 1.0), n)
+    scalar = _rate(lambda: path_length(3.0, 1.0, 1.0), 1)
+    nb = 50 if quick else 200
+    brute = _rate(lambda: relaxed_length(r[:nb], phi[:nb], 1.0), nb, min_time_s=0.5)
+    print(f"relaxed Dubins L, closed form (numpy, 1e5 batch): {closed:12.3e} evals/s")
+    print(f"relaxed Dubins L, closed form (scalar math):      {scalar:12.3e} evals/s")
+    print(f"relaxed Dubins L, brute force (6-word x heading):  {brute:12.3e} evals/s")
+    print(f"  speed-up closed/brute: {closed / brute:,.0f}x (target >= 1000x)")
+
+
+def bench_step() -> None:
+    for law in ("robust", "paper"):
+        cfg = LawConfig(law=law, dt_s=0.02, yaw_lag_s=0.2)
+        state = LawState()
+        times = []
+        now = 0.0
+        x, y, th = 12.72, -1.59, 3.13
+        for k in range(3000):
+            obs = Obs(x, y, th, 0.0, -2.0, 0.8, 2.0, now)
+            t0 = time.perf_counter()
+            omega, value, state, _ = step(obs, 16.0 + now, state, cfg)
+            times.append(time.perf_counter() - t0)
+            th += float(omega) * 0.02
+            x += 0.8 * 0.02 * math.cos(th)
+            y += 0.8 * 0.02 * math.sin(th)
+            now += 0.02
+            if k == 0:
+                times.clear()
+        t = np.array(times) * 1e6
+        print(
+            f"scalar controller step ({law:6s}): median {np.median(t):6.1f} us, p99 {np.percentile(t, 99):6.1f} us"
+            " (target median <= 20 us)"
+        )
+
+
+def bench_sim(quick: bool) -> None:
+    from sitl.kinematic import run
+
+    sizes = (50, 1000) if quick else (50, 1000, 10_000)
+    for n in sizes:
+        for rate in (50.0, 0.0):
+            base = MissionConfig(uavs=generate_uavs(Generator(n=n), 0), sim=Sim(dt_s=0.001, t_max_s=1.0, seed=0))
+            cfg = with_overrides(base, control={"rate_hz": rate}, comms={"delay_s": 0.1, "loss": 0.3})
+            t0 = time.perf_counter()
+            res = run(cfg, record=False)
+            dt = time.perf_counter() - t0
+            law_at = "law at 50 Hz" if rate else "law every step"
+            print(
+                f"simulator N={n:>6} ({law_at:14s}, dt 1 ms): {res.robot_steps / dt:12.3e} robot-steps/s"
+                f"  ({res.steps} steps in {dt:.2f} s)"
+            )
+    print("  target >= 5e6 robot-steps/s at N = 10,000")
+
+
+def run_all(quick: bool = False) -> None:
+    bench_length(quick)
+    bench_step()
+    bench_sim(quick)

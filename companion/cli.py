@@ -1,0 +1,129 @@
+"""``companion`` command line: sim, bench (fly and replay arrive with the SITL issues).
+
+Exit status: 0 when the mission is ok, 1 when it is not, 2 on bad input (config, arguments).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from importlib import resources
+from pathlib import Path
+
+from companion.config import ConfigError, MissionConfig, load
+
+DEFAULT_MISSION = "table1_set1.toml"
+
+
+def _fmt(v: object, nd: int = 3) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.{nd}f}"
+    return str(v)
+
+
+def _human(summary: dict) -> str:
+    s = summary
+    lines = [
+        f"mission {s['mission']}  law {s['law']}  engine {s['engine']}  n {s['n']}",
+        f"  arrived {s['arrived']}/{s['n']}  fly-throughs {s['fly_throughs']}"
+        f"  first arrival t* = {_fmt(s['t_first_s'])} s  last = {_fmt(s['t_last_s'])} s",
+        f"  max T_i(0) = {_fmt(s['max_T0_s'])} s  lower bound = {_fmt(s['lower_bound_s'])} s"
+        f"  ratio = {_fmt(s['ratio'], 4)}",
+        f"  spread at t*: {_fmt(s['spread_m'], 4)} m, {_fmt(s['spread_s'], 4)} s  ->  {'OK' if s['ok'] else 'NOT OK'}",
+        "  uav   T0_s   t_arrive_s  r_at_first_m",
+    ]
+    for u in s["uavs"][:20]:
+        lines.append(
+            f"  {u['id']:>3}  {_fmt(u['T0_s']):>7}  {_fmt(u['t_arrive_s']):>9}  {_fmt(u['r_at_first_m'], 4):>10}"
+        )
+    if len(s["uavs"]) > 20:
+        lines.append(f"  ... {len(s['uavs']) - 20} more (use --json)")
+    return "\n".join(lines)
+
+
+def resolve_config(path: str | None) -> str:
+    """A path as given, else the shipped default mission (works from an installed wheel)."""
+    if path:
+        return path
+    local = Path(__file__).resolve().parent.parent / "mission_configs" / DEFAULT_MISSION
+    if local.exists():
+        return str(local)
+    return str(resources.files("companion.missions").joinpath(DEFAULT_MISSION))
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    from sitl.kinematic import run
+
+    cfg: MissionConfig = load(resolve_config(args.config), args.set or [])
+    result = run(cfg, record=bool(args.plots))
+    s = result.summary
+    if args.plots:
+        import numpy as np
+
+        from companion.io.plots import write_mission_plots
+
+        h = result.history.arrays()
+        targets = np.array([[u.target_x_m, u.target_y_m] for u in cfg.uavs])
+        files = write_mission_plots(
+            args.plots,
+            h["t_s"],
+            h["x_m"],
+            h["y_m"],
+            h["T_s"],
+            h["r_m"],
+            h["omega"],
+            targets,
+            [u.id for u in cfg.uavs],
+            s["t_first_s"],
+            f"{cfg.mission.name} ({cfg.control.law})",
+        )
+        s["plots"] = [str(f) for f in files]
+    if args.json:
+        print(json.dumps(s))
+    else:
+        print(_human(s))
+        for f in s.get("plots", []):
+            print(f"  wrote {f}")
+    return 0 if s["ok"] else 1
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from companion.bench import run_all
+
+    run_all(quick=args.quick)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="companion", description="Simultaneous arrival for PX4 quadrotor teams.")
+    sub = p.add_subparsers(dest="command", required=True)
+    s = sub.add_parser("sim", help="fly a mission in the vectorised kinematic simulator")
+    s.add_argument("config", nargs="?", help=f"mission TOML (default: the shipped {DEFAULT_MISSION})")
+    s.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a config value")
+    s.add_argument("--json", action="store_true", help="print one JSON object")
+    s.add_argument("--plots", metavar="DIR", help="write PNG figures to DIR")
+    s.set_defaults(func=cmd_sim)
+    b = sub.add_parser("bench", help="print speed figures (no pass/fail)")
+    b.add_argument("--quick", action="store_true", help="smaller sizes, for a smoke run")
+    b.set_defaults(func=cmd_bench)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # argparse: 2 on bad arguments, 0 on --help
+        return int(exc.code or 0)
+    try:
+        return args.func(args)
+    except ConfigError as exc:
+        print(f"companion: config error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

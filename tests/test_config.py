@@ -1,0 +1,118 @@
+"""Mission config: every entry point's one format; bad input is one line naming the field."""
+
+from __future__ import annotations
+
+import copy
+import math
+import tomllib
+from pathlib import Path
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from companion.cli import main
+from companion.config import ConfigError, from_dict, load
+
+CONFIGS = Path(__file__).resolve().parents[1] / "mission_configs"
+BASE = tomllib.loads((CONFIGS / "table1_set1.toml").read_text())
+
+
+@pytest.mark.parametrize("path", sorted(CONFIGS.glob("*.toml")), ids=lambda p: p.stem)
+def test_every_shipped_config_loads(path: Path) -> None:
+    cfg = load(path)
+    assert cfg.n >= 2 and cfg.mission.name == path.stem
+
+
+def mutate(fn) -> dict:
+    d = copy.deepcopy(BASE)
+    fn(d)
+    return d
+
+
+BAD = [
+    ("missing field", lambda d: d["uav"][1].pop("speed_m_s"), "uav[1].speed_m_s"),
+    ("wrong type", lambda d: d["uav"][0].__setitem__("x_m", "twelve"), "uav[0].x_m"),
+    ("nan", lambda d: d["uav"][0].__setitem__("theta_rad", math.nan), "uav[0].theta_rad"),
+    ("inf", lambda d: d["comms"].__setitem__("delay_s", math.inf), "comms.delay_s"),
+    ("speed <= 0", lambda d: d["uav"][1].__setitem__("speed_m_s", 0.0), "uav[1].speed_m_s"),
+    ("negative yaw rate", lambda d: d["uav"][0].__setitem__("max_yaw_rate_rad_s", -1.0), "uav[0].max_yaw_rate_rad_s"),
+    ("duplicate id", lambda d: d["uav"][1].__setitem__("id", 1), "uav[1].id"),
+    ("unknown law", lambda d: d["control"].__setitem__("law", "magic"), "control.law"),
+    ("unknown key", lambda d: d["control"].__setitem__("k_thetta", 3.0), "control.k_thetta"),
+    ("unknown section", lambda d: d.__setitem__("radio", {}), "radio"),
+    ("loss out of range", lambda d: d["comms"].__setitem__("loss", 1.5), "comms.loss"),
+    ("bool for number", lambda d: d["sim"].__setitem__("dt_s", True), "sim.dt_s"),
+    ("unknown graph", lambda d: d["comms"].__setitem__("graph", "star"), "comms.graph"),
+    ("bad edge id", lambda d: d["comms"].update(graph="edges", edges=[[1, 7]]), "comms.edges[0]"),
+]
+
+
+@pytest.mark.parametrize("label,fn,field", BAD, ids=[b[0] for b in BAD])
+def test_bad_config_names_the_field(label: str, fn, field: str) -> None:
+    with pytest.raises(ConfigError) as exc:
+        from_dict(mutate(fn))
+    msg = str(exc.value)
+    assert msg.startswith(field) and "\n" not in msg
+
+
+def test_cli_exit_2_with_one_line_on_stderr(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    bad = (CONFIGS / "table1_set1.toml").read_text().replace("speed_m_s = 0.8", "speed_m_s = -0.8")
+    p = tmp_path / "bad.toml"
+    p.write_text(bad)
+    assert main(["sim", str(p), "--json"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "uav[0].speed_m_s" in err[0]
+    assert main(["sim", str(tmp_path / "missing.toml")]) == 2
+    assert main(["sim", str(CONFIGS / "table1_set1.toml"), "--set", "control.law=fast"]) == 2
+    assert main(["sim", str(CONFIGS / "table1_set1.toml"), "--set", "nodot"]) == 2
+
+
+def test_overrides_and_generator() -> None:
+    cfg = load(CONFIGS / "sim2_random50.toml", ["sim.seed=7", "generator.n=12", "comms.graph=complete"])
+    assert cfg.n == 12 and len(cfg.edge_list()) == 12 * 11 // 2
+    again = load(CONFIGS / "sim2_random50.toml", ["sim.seed=7", "generator.n=12"])
+    assert [u.x_m for u in cfg.uavs] == [u.x_m for u in again.uavs]  # seeded
+    assert load(CONFIGS / "sim1_group1.toml").neighbours(0) == [1, 4]  # ring
+
+
+SECTIONS = {
+    "mission": ["arrival_radius_m", "spread_tolerance_s", "altitude_m", "name"],
+    "control": ["law", "k_theta", "rate_hz", "margin_s"],
+    "comms": ["graph", "delay_s", "loss", "jitter_s"],
+    "vehicle": ["yaw_rate_lag_s", "pose_noise_m"],
+    "sim": ["dt_s", "t_max_s", "seed"],
+}
+VALUES = st.one_of(
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.integers(-5, 5),
+    st.booleans(),
+    st.text(max_size=5),
+    st.lists(st.integers(), max_size=2),
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.lists(st.tuples(st.sampled_from(sorted(SECTIONS)), st.integers(0, 3), VALUES), min_size=1, max_size=4),
+    st.lists(
+        st.tuples(st.integers(0, 1), st.sampled_from(["x_m", "speed_m_s", "id", "max_yaw_rate_rad_s"]), VALUES),
+        max_size=2,
+    ),
+)
+def test_random_configs_load_or_fail_with_one_line(edits, uav_edits) -> None:
+    d = copy.deepcopy(BASE)
+    for section, k, value in edits:
+        keys = SECTIONS[section]
+        d[section][keys[k % len(keys)]] = value
+    for i, key, value in uav_edits:
+        d["uav"][i][key] = value
+    try:
+        cfg = from_dict(d)
+    except ConfigError as exc:
+        msg = str(exc)
+        assert "\n" not in msg and ":" in msg
+        head = msg.split(":", 1)[0]
+        assert head.split(".")[0].split("[")[0] in {*SECTIONS, "uav", "config"}
+    else:
+        assert cfg.n == 2 and all(math.isfinite(u.speed_m_s) and u.speed_m_s > 0 for u in cfg.uavs)

@@ -1,0 +1,92 @@
+"""The paper's scenarios in the kinematic simulator: the figures issue 2 asks for."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from companion.config import load
+from sitl.kinematic import run
+
+CONFIGS = Path(__file__).resolve().parents[1] / "mission_configs"
+SIX = ["sim1_group1", "sim1_group2", "sim1_group3", "sim1_group4", "table1_set1", "table1_set2"]
+
+# The flight-like condition of ALGORITHM.md (what an earlier robust prototype was measured in).
+DISTURBED = [
+    "control.rate_hz=50",
+    "comms.delay_s=0.1",
+    "comms.jitter_s=0.02",
+    "comms.loss=0.3",
+    "vehicle.yaw_rate_lag_s=0.2",
+    "vehicle.velocity_lag_s=0.2",
+    "vehicle.pose_noise_m=0.01",
+    "vehicle.heading_noise_rad=0.005",
+    "mission.arrival_radius_m=0.05",
+]
+IDEAL = ["control.rate_hz=0", "sim.dt_s=0.001", "comms.delay_s=0", "comms.loss=0"]
+
+
+def fly(name: str, sets: list[str]) -> dict:
+    return run(load(CONFIGS / f"{name}.toml", sets), record=False).summary
+
+
+@pytest.mark.parametrize("name", SIX)
+def test_paper_law_ideal_kinematics(name: str) -> None:
+    s = fly(name, IDEAL + ["control.law=paper"])
+    assert s["arrived"] == s["n"]
+    assert s["spread_s"] <= 0.01, s
+    assert 0.99 <= s["ratio"] <= 1.01, s
+
+
+@pytest.mark.parametrize("name", SIX)
+def test_robust_law_under_delay_loss_lag_noise(name: str) -> None:
+    s = fly(name, DISTURBED + ["control.law=robust"])
+    assert s["arrived"] == s["n"], s
+    assert s["fly_throughs"] == 0
+    assert s["spread_s"] <= 0.10, s
+    assert s["ratio"] <= 1.10, s
+
+
+def test_paper_law_fails_under_the_same_condition() -> None:
+    """The reason the robust law exists: the literal law never gets Table I set 1 home."""
+    s = fly("table1_set1", DISTURBED + ["control.law=paper", "sim.t_max_s=40"])
+    assert not s["ok"]
+
+
+def test_sim2_fifty_uavs_twenty_seeds() -> None:
+    good = 0
+    for seed in range(20):
+        s = fly("sim2_random50", DISTURBED + ["control.law=robust", f"sim.seed={seed}"])
+        assert s["arrived"] == 50, (seed, s["arrived"])
+        good += s["spread_s"] <= 0.25 and s["ratio"] <= 1.25
+    assert good >= 19
+
+
+def test_sim3_avoidance_keeps_distance_and_arrives() -> None:
+    s = fly("sim3_avoidance", [])
+    assert s["ok"] and s["arrived"] == 5
+    assert s["min_separation_m"] > 2 * 0.5
+
+
+@pytest.mark.parametrize("sets", [[], DISTURBED])
+def test_crossing_needs_avoidance(sets: list[str]) -> None:
+    with_av = fly("sim3_crossing", sets)
+    assert with_av["arrived"] == 4 and with_av["spread_s"] <= 0.10
+    assert with_av["min_separation_m"] > 2 * 0.5
+    without = fly("sim3_crossing", sets + ["avoidance.enabled=false"])
+    assert without["min_separation_m"] < 2 * 0.5  # they would collide
+
+
+def test_premature_crossing_is_a_fly_through_for_the_robust_law(tmp_path: Path) -> None:
+    """ALGORITHM.md: a UAV 0.1 m from its target heading at it cannot avoid crossing."""
+    text = (CONFIGS / "table1_set1.toml").read_text()
+    old = "x_m = 9.370000\ny_m = 1.950000\ntheta_rad = 3.120000"
+    assert old in text
+    text = text.replace(old, "x_m = 0.1\ny_m = 2.0\ntheta_rad = 3.141593")
+    cfg = tmp_path / "near.toml"
+    cfg.write_text(text)
+    robust = run(load(cfg, ["mission.arrival_radius_m=0.05"]), record=False).summary
+    assert robust["fly_throughs"] >= 1 and robust["ok"], robust
+    paper = run(load(cfg, ["control.law=paper", "mission.arrival_radius_m=0.05"]), record=False).summary
+    assert paper["t_first_s"] < 1.0 and not paper["ok"]
