@@ -28,7 +28,9 @@ from __future__ import annotations
 
 from typing import Any
 
-from companion.core.xp import namespace
+import numpy as np
+
+from companion.core.xp import namespace, scalar
 
 TWO_PI = 6.283185307179586
 HALF_PI = 1.5707963267948966
@@ -74,6 +76,10 @@ def path_length(r_m: Any, phi_rad: Any, rho_m: Any) -> Any:
     p = xp.abs(xp.asarray(phi_rad))
     rho = xp.asarray(rho_m)
     inside = r < 2.0 * rho * xp.sin(p)
+    if xp is scalar:  # one branch only: half the work on the companion's hot path
+        if r <= 0.0:
+            return 0.0
+        return _length_cc(r, p, rho, xp) if inside else _length_cs(r, p, rho, xp)
     length = xp.where(inside, _length_cc(r, p, rho, xp), _length_cs(r, p, rho, xp))
     return xp.where(r > 0.0, length, 0.0)
 
@@ -101,12 +107,35 @@ def _cs_with_slope(r: Any, p: Any, rho: Any, xp: Any) -> tuple[Any, Any]:
     return rho * psi + t, slope
 
 
-def bearing_for_length(r_m: Any, length_m: Any, rho_m: Any, guess_rad: Any = None, tol_m: float = 1e-10) -> Any:
+def _newton_update(r: Any, target: Any, rho: Any, x: Any, a: Any, b: Any, tol_m: float, xp: Any) -> tuple:
+    """One safeguarded Newton step on g(p) = sqrt(L - r) - sqrt(target - r).
+
+    L - r grows like p^2 near p = 0, so Newton on L itself crawls there; its square root is
+    nearly linear in p and Newton converges in a few steps everywhere on the branch.
+    """
+    f, df = _cs_with_slope(r, x, rho, xp)
+    f = f - target
+    done = xp.logical_or(xp.abs(f) <= tol_m, (b - a) <= 1e-15)
+    a = xp.where(f < 0.0, x, a)
+    b = xp.where(f > 0.0, x, b)
+    d = xp.sqrt(xp.maximum(f + target - r, 1e-300))
+    g = d - xp.sqrt(xp.maximum(target - r, 0.0))
+    dg = df / (2.0 * d)
+    newton = x - g / xp.where(dg > 1e-12, dg, 1e-12)
+    bad = xp.logical_or(xp.logical_or(newton <= a, newton >= b), dg <= 1e-12)
+    x = xp.where(done, x, xp.where(bad, 0.5 * (a + b), newton))
+    return x, a, b, done
+
+
+def bearing_for_length(
+    r_m: Any, length_m: Any, rho_m: Any, guess_rad: Any = None, tol_m: float = 1e-10, l_pi_m: Any = None
+) -> Any:
     """|phi| in [0, pi] on the curvature-feasible branch with L(r, |phi|) = length.
 
     Below r it returns 0 (fly straight), above L(r, pi) it returns pi (fly away); inside the
     Schur gap it returns pi - p_b. Newton on the bracketed branch with a bisection fallback
-    (never leaves the branch); a ``guess_rad`` from the previous tick saves iterations.
+    (never leaves the branch); a ``guess_rad`` from the previous tick saves iterations, and a
+    caller that has L(r, pi) already passes it as ``l_pi_m``.
     """
     xp = namespace(r_m, length_m, rho_m)
     r = xp.asarray(r_m)
@@ -114,24 +143,34 @@ def bearing_for_length(r_m: Any, length_m: Any, rho_m: Any, guess_rad: Any = Non
     rho = xp.asarray(rho_m)
     near = r < 2.0 * rho
     pb = xp.where(near, xp.arcsin(xp.clip(r / (2.0 * rho), 0.0, 1.0)), HALF_PI)
-    l_pi = path_length(r, PI + 0.0 * r, rho)
+    l_pi = path_length(r, PI + 0.0 * r, rho) if l_pi_m is None else l_pi_m
     gap_lo = xp.where(near, 2.0 * rho * pb, l_pi)
     gap_hi = xp.where(near, 2.0 * rho * (PI - pb), l_pi)
     low_branch = target <= gap_lo
     a = xp.where(low_branch, 0.0 * r, xp.where(near, PI - pb, 0.0 * r))
     b = xp.where(low_branch, xp.where(near, pb, PI + 0.0 * r), PI + 0.0 * r)
     x = 0.5 * (a + b) if guess_rad is None else xp.clip(xp.asarray(guess_rad), a, b)
-    for _ in range(60):
-        f, df = _cs_with_slope(r, x, rho, xp)
-        f = f - target
-        done = xp.abs(f) <= tol_m
-        if xp.all(xp.logical_or(done, (b - a) <= 1e-15)):
-            break
-        a = xp.where(f < 0.0, x, a)
-        b = xp.where(f > 0.0, x, b)
-        newton = x - f / xp.where(df > 1e-12, df, 1e-12)
-        bad = xp.logical_or(xp.logical_or(newton <= a, newton >= b), df <= 1e-12)
-        x = xp.where(done, x, xp.where(bad, 0.5 * (a + b), newton))
+    # Clamped cases need no iteration: below r, beyond L(r, pi), inside the gap.
+    solve = xp.logical_and(xp.logical_and(target > r, target < l_pi), xp.logical_or(low_branch, target >= gap_hi))
+    if xp is scalar:
+        for _ in range(60 if solve else 0):
+            x, a, b, done = _newton_update(r, target, rho, x, a, b, tol_m, xp)
+            if done:
+                break
+    else:
+        # Iterate only the elements still unconverged: a few slow ones must not cost 10,000.
+        x = x + 0.0 * r
+        a, b = a + 0.0 * r, b + 0.0 * r
+        todo = np.nonzero(np.broadcast_to(solve, x.shape).ravel())[0]
+        rr, tt, hh = (np.broadcast_to(v, x.shape).ravel() for v in (r, target, rho))
+        xf, af, bf = x.ravel().copy(), a.ravel().copy(), b.ravel().copy()
+        for _ in range(60):
+            xi, ai, bi, done = _newton_update(rr[todo], tt[todo], hh[todo], xf[todo], af[todo], bf[todo], tol_m, xp)
+            xf[todo], af[todo], bf[todo] = xi, ai, bi
+            todo = todo[~done]
+            if todo.size == 0:
+                break
+        x = xf.reshape(x.shape)
     p = xp.where(xp.logical_and(gap_lo < target, target < gap_hi), PI - pb, x)
     p = xp.where(target <= r, 0.0, p)
     return xp.where(target >= l_pi, PI, p)

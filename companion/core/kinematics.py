@@ -24,13 +24,7 @@ def propagate(
     else:
         dth = omega_cmd * dt_s
         w_end = omega_cmd
-    ds = ds_m
-    small = xp.abs(dth) < 1e-9
-    safe = xp.where(small, 1.0, dth)
-    nx = x_m + xp.where(
-        small, ds * xp.cos(theta_rad + 0.5 * dth), ds / safe * (xp.sin(theta_rad + dth) - xp.sin(theta_rad))
-    )
-    ny = y_m + xp.where(
-        small, ds * xp.sin(theta_rad + 0.5 * dth), -ds / safe * (xp.cos(theta_rad + dth) - xp.cos(theta_rad))
-    )
-    return nx, ny, theta_rad + dth, w_end
+    # The chord of an arc of angle dth and length ds: ds sinc(dth / 2), along the mean heading.
+    chord = ds_m * xp.sinc(0.5 * dth)
+    mid = theta_rad + 0.5 * dth
+    return x_m + chord * xp.cos(mid), y_m + chord * xp.sin(mid), theta_rad + dth, w_end

@@ -219,14 +219,15 @@ def robust_step(obs: Obs, neighbour_max: Any, state: LawState, cfg: LawConfig) -
     # Locked: home on the target along the optimal path; a few ms of slack are not worth the
     # bearing offsets that absorbing them takes at short range (they make it miss the disc).
     need = xp.where(locked_prev, xp.minimum(need, length), need)
-    p_d = bearing_for_length(r, need, rho, state.p_guess)
+    l_pi = path_length(r, PI + 0.0 * r, rho)
+    p_d = bearing_for_length(r, need, rho, state.p_guess, l_pi_m=l_pi)
     # Cliff guard: on the low branch with the bearing near p_b = asin(r / 2 rho), opening it
     # further drops the target inside the turning circle (L jumps by ~2 pi rho: a forced
     # loop). Never open the bearing there; arrive up to gap_tol_s early instead.
     p_b = xp.arcsin(xp.clip(r / (2.0 * rho), 0.0, 1.0))
     cliff = xp.logical_and(xp.logical_and(r < 2.0 * rho, p_b - p < cfg.cliff_rad), need < gap_lo + v * cfg.gap_tol_s)
     p_d = xp.where(xp.logical_and(cliff, p < 0.5 * PI), xp.minimum(p_d, p), p_d)
-    reachable = need < path_length(r, PI + 0.0 * r, rho)
+    reachable = need < l_pi
     ramp = xp.clip(p_d / cfg.ff_ramp_rad, 0.0, 1.0)
     omega_ff = xp.where(reachable, side * wbar * ramp, 0.0)
     k_eff = cfg.k_theta if dt <= 0.0 else min(cfg.k_theta, 0.5 / dt)

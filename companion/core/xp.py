@@ -34,6 +34,10 @@ def _mod(x: float, m: float) -> float:
     return x % m
 
 
+def _sinc(x: float) -> float:
+    return 1.0 - x * x / 6.0 if abs(x) < 1e-4 else math.sin(x) / x
+
+
 def _asarray(x: Any) -> float:
     return float(x)
 
@@ -56,6 +60,7 @@ scalar = SimpleNamespace(
     sign=_sign,
     mod=_mod,
     isfinite=math.isfinite,
+    sinc=_sinc,  # sin(x) / x, unnormalised
     asarray=_asarray,
     logical_and=lambda a, b: a and b,
     logical_or=lambda a, b: a or b,
@@ -82,6 +87,7 @@ array = SimpleNamespace(
     sign=np.sign,
     mod=np.mod,
     isfinite=np.isfinite,
+    sinc=lambda x: np.sinc(np.asarray(x) / np.pi),
     asarray=lambda x: np.asarray(x, dtype=float),
     logical_and=np.logical_and,
     logical_or=np.logical_or,
