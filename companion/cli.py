@@ -90,6 +90,29 @@ def cmd_sim(args: argparse.Namespace) -> int:
     return 0 if s["ok"] else 1
 
 
+def cmd_fly(args: argparse.Namespace) -> int:
+    import asyncio
+    import logging
+
+    from companion.io.zenoh_link import ZenohSettings
+    from companion.node import Node, NodeOptions
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    cfg = load(resolve_config(args.config), args.set or [])
+    idx = cfg.index_of(args.uav)
+    url = args.connect or f"udpin://0.0.0.0:{14540 + idx}"
+    zs = ZenohSettings(
+        listen=tuple(args.zenoh_listen),
+        connect=tuple(args.zenoh_connect),
+        multicast=not args.no_multicast,
+        config_file=args.zenoh_config,
+    )
+    node = Node(NodeOptions(cfg, args.uav, url, zs, args.log, args.pose))
+    rc = asyncio.run(node.run())
+    print(f"companion fly: uav {args.uav}: {node.result}")
+    return rc
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from companion.bench import run_all
 
@@ -106,6 +129,20 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--json", action="store_true", help="print one JSON object")
     s.add_argument("--plots", metavar="DIR", help="write PNG figures to DIR")
     s.set_defaults(func=cmd_sim)
+    f = sub.add_parser("fly", help="the per-UAV companion: fly one UAV of a mission through MAVSDK")
+    f.add_argument("--config", required=True, help="mission TOML")
+    f.add_argument("--uav", type=int, required=True, help="this UAV's id in the mission")
+    f.add_argument(
+        "--connect", help="MAVSDK URL (default udpin://0.0.0.0:14540+index; e.g. serial:///dev/ttyAMA0:921600)"
+    )
+    f.add_argument("--pose", choices=["autopilot", "mocap"], default="autopilot")
+    f.add_argument("--zenoh-config", help="a Zenoh JSON5 config file")
+    f.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT")
+    f.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT")
+    f.add_argument("--no-multicast", action="store_true", help="no multicast scouting (explicit endpoints only)")
+    f.add_argument("--log", help="flight log CSV path")
+    f.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE")
+    f.set_defaults(func=cmd_fly)
     b = sub.add_parser("bench", help="print speed figures (no pass/fail)")
     b.add_argument("--quick", action="store_true", help="smaller sizes, for a smoke run")
     b.set_defaults(func=cmd_bench)

@@ -18,6 +18,8 @@ from typing import Any
 
 import numpy as np
 
+from companion.core.law import LawConfig
+
 GRAPHS = ("ring", "chain", "complete", "edges")
 LAW_NAMES = ("paper", "robust")
 
@@ -83,6 +85,35 @@ class Avoidance:
 
 
 @dataclass(frozen=True)
+class Flight:
+    """The per-UAV program (``companion fly``): lifecycle, failsafes, setpoint shaping."""
+
+    pose_timeout_s: float = 0.3  # pose older than this: Hold
+    watchdog_s: float = 0.5  # no fresh setpoint for this long: the watchdog commands Hold
+    start_delay_s: float = 3.0  # the agreed start is this long after the last UAV was ready
+    ready_timeout_s: float = 120.0  # abort if the team is not ready by then
+    offboard_retries: int = 5  # offboard start attempts before aborting
+    land_on_arrival: bool = True
+    altitude_gain: float = 1.0  # down velocity = gain * (z - altitude), clipped
+    max_climb_m_s: float = 0.5
+    takeoff_timeout_s: float = 30.0
+    max_flight_s: float = 120.0  # abort (Hold) if no arrival by then
+    zenoh_port_base: int = 7450  # `replay` wiring: UAV index i listens on tcp/127.0.0.1:base+i
+
+
+@dataclass(frozen=True)
+class Arena:
+    """Box the UAVs must stay in (ENU); leaving it means Hold. Disabled unless enabled."""
+
+    enabled: bool = False
+    x_min_m: float = -50.0
+    x_max_m: float = 50.0
+    y_min_m: float = -50.0
+    y_max_m: float = 50.0
+    z_max_m: float = 5.0
+
+
+@dataclass(frozen=True)
 class Generator:
     kind: str = "random_disc"
     n: int = 50
@@ -118,6 +149,8 @@ class MissionConfig:
     vehicle: Vehicle = field(default_factory=Vehicle)
     sim: Sim = field(default_factory=Sim)
     avoidance: Avoidance = field(default_factory=Avoidance)
+    flight: Flight = field(default_factory=Flight)
+    arena: Arena = field(default_factory=Arena)
     generator: Generator | None = None
     uavs: tuple[Uav, ...] = ()
     source: str = "<memory>"
@@ -265,6 +298,25 @@ def _validate(cfg: MissionConfig) -> None:
     if c.rate_hz > 0 and 1.0 / c.rate_hz < s.dt_s * (1 - 1e-9):
         raise ConfigError(f"control.rate_hz: period {1.0 / c.rate_hz} s is shorter than sim.dt_s {s.dt_s}")
     _positive("avoidance.disk_radius_m", a.disk_radius_m)
+    f = cfg.flight
+    for name in (
+        "pose_timeout_s",
+        "watchdog_s",
+        "ready_timeout_s",
+        "altitude_gain",
+        "max_climb_m_s",
+        "takeoff_timeout_s",
+        "max_flight_s",
+    ):
+        _positive(f"flight.{name}", getattr(f, name))
+    _positive("flight.start_delay_s", f.start_delay_s, strict=False)
+    if f.offboard_retries < 1:
+        raise ConfigError(f"flight.offboard_retries: must be >= 1, got {f.offboard_retries}")
+    if not 1024 <= f.zenoh_port_base <= 65000:
+        raise ConfigError(f"flight.zenoh_port_base: must be in 1024..65000, got {f.zenoh_port_base}")
+    ar = cfg.arena
+    if ar.enabled and not (ar.x_min_m < ar.x_max_m and ar.y_min_m < ar.y_max_m and ar.z_max_m > 0):
+        raise ConfigError("arena: needs x_min_m < x_max_m, y_min_m < y_max_m and z_max_m > 0")
     _positive("avoidance.trigger_distance_m", a.trigger_distance_m, strict=False)
     if not cfg.uavs:
         raise ConfigError("uav: at least one [[uav]] (or a [generator]) is required")
@@ -323,7 +375,7 @@ def from_dict(data: dict[str, Any], source: str = "<memory>") -> MissionConfig:
     """Build and validate a config from a parsed TOML document."""
     if not isinstance(data, dict):
         raise ConfigError("config: the document must be a TOML table")
-    allowed = {"mission", "control", "comms", "vehicle", "sim", "avoidance", "generator", "uav"}
+    allowed = {"mission", "control", "comms", "vehicle", "sim", "avoidance", "flight", "arena", "generator", "uav"}
     unknown = sorted(set(data) - allowed)
     if unknown:
         raise ConfigError(f"{unknown[0]}: unknown section (known: {', '.join(sorted(allowed))})")
@@ -335,6 +387,8 @@ def from_dict(data: dict[str, Any], source: str = "<memory>") -> MissionConfig:
         ("vehicle", Vehicle),
         ("sim", Sim),
         ("avoidance", Avoidance),
+        ("flight", Flight),
+        ("arena", Arena),
     ):
         parts[name] = _build(cls, data.get(name, {}), name)
     uav_list = data.get("uav", [])
@@ -391,3 +445,24 @@ def with_overrides(cfg: MissionConfig, **sections: dict[str, Any]) -> MissionCon
     out = replace(cfg, **parts)
     _validate(out)
     return out
+
+
+def law_config(cfg: MissionConfig) -> LawConfig:
+    """The law's tuning from a mission config: one place, used by sim and fly alike."""
+    c = cfg.control
+    dt = 1.0 / c.rate_hz if c.rate_hz > 0 else cfg.sim.dt_s
+    return LawConfig(
+        law=c.law,
+        expect_peers=cfg.n > 1,
+        k_theta=c.k_theta,
+        dt_s=dt,
+        yaw_lag_s=cfg.vehicle.yaw_rate_lag_s,
+        sync_enter_s=c.sync_enter_s,
+        sync_leave_s=c.sync_leave_s,
+        margin_s=c.margin_s,
+        count_tol_s=c.count_tol_s,
+        lock_T_s=c.lock_T_s,
+        pose_filter_s=c.pose_filter_s,
+        raise_deadband_s=c.raise_deadband_s,
+        gap_tol_s=c.gap_tol_s,
+    )

@@ -23,11 +23,11 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
-from companion.config import MissionConfig
+from companion.config import MissionConfig, law_config
 from companion.core import avoidance, consensus
 from companion.core.dubins import heading_to_target, path_length
 from companion.core.kinematics import propagate
-from companion.core.law import LawConfig, LawState, Obs, step
+from companion.core.law import LawState, Obs, step
 from companion.core.metrics import lower_bound, spread
 
 
@@ -50,27 +50,6 @@ class SimResult:
     history: History | None
     steps: int
     robot_steps: int
-
-
-def law_config(cfg: MissionConfig) -> LawConfig:
-    """The law's tuning from a mission config: one place, used by sim and fly alike."""
-    c = cfg.control
-    dt = 1.0 / c.rate_hz if c.rate_hz > 0 else cfg.sim.dt_s
-    return LawConfig(
-        law=c.law,
-        expect_peers=cfg.n > 1,
-        k_theta=c.k_theta,
-        dt_s=dt,
-        yaw_lag_s=cfg.vehicle.yaw_rate_lag_s,
-        sync_enter_s=c.sync_enter_s,
-        sync_leave_s=c.sync_leave_s,
-        margin_s=c.margin_s,
-        count_tol_s=c.count_tol_s,
-        lock_T_s=c.lock_T_s,
-        pose_filter_s=c.pose_filter_s,
-        raise_deadband_s=c.raise_deadband_s,
-        gap_tol_s=c.gap_tol_s,
-    )
 
 
 class _Network:

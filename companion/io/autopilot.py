@@ -1,0 +1,134 @@
+"""MAVSDK v4 adapter: the only module that talks to the autopilot.
+
+- Telemetry arrives through the synchronous plugins' callbacks (MAVSDK's threads) and is kept
+  as *latest value + receive time*: no queue, so the control loop never reads a stale sample.
+- Setpoints go through the synchronous offboard call on a dedicated one-thread executor: slow
+  awaited plugin calls elsewhere (parameter time-outs) cannot stall it (PLATFORM.md: the shared
+  pool did, for 9 s).
+- Everything else (arm, takeoff, modes, params) uses the asyncio plugins.
+- ``hold_now()`` is safe to call from any thread: the watchdog uses it when the loop is stuck.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import threading
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityBodyYawspeed
+from mavsdk.asyncio.plugins.param import ParamAsync
+from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
+from mavsdk.plugins.action import Action
+from mavsdk.plugins.offboard import Offboard
+from mavsdk.plugins.telemetry import Telemetry
+
+from companion.core.frames import ned_to_enu, omega_enu_to_yawspeed_deg_s, yaw_ned_to_enu
+
+
+@dataclass(frozen=True)
+class Pose:
+    """A pose in the world frame ENU with the monotonic time it was received."""
+
+    x_m: float
+    y_m: float
+    z_m: float
+    theta_rad: float
+    received_s: float
+
+
+class Latest:
+    """A value written by another thread, read by the loop: one atomic reference swap."""
+
+    def __init__(self) -> None:
+        self.item: tuple[object, float] | None = None
+
+    def set(self, value: object) -> None:
+        self.item = (value, time.monotonic())
+
+    def get(self) -> tuple[object, float] | None:
+        return self.item
+
+
+class Autopilot:
+    def __init__(self) -> None:
+        self.mavsdk: Mavsdk | None = None
+        self.system = None
+        self.pos_ned = Latest()
+        self.euler = Latest()
+        self.flight_mode = Latest()
+        self.armed = Latest()
+        self.landed = Latest()
+        self._sp_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="setpoint")
+        self._sync_plugins: list = []
+        self._hold_lock = threading.Lock()
+
+    async def connect(self, url: str, timeout_s: float = 10.0) -> None:
+        self.mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER))
+        await self.mavsdk.add_any_connection(url)
+        self.system = await self.mavsdk.first_autopilot(timeout_s)
+        if self.system is None:
+            raise ConnectionError(f"no autopilot heartbeat on {url} within {timeout_s:.0f} s")
+        raw = self.system._system
+        self.telemetry = TelemetryAsync(self.system)
+        self.action = ActionAsync(self.system)
+        self.offboard = OffboardAsync(self.system)
+        self.param = ParamAsync(self.system)
+        tel = Telemetry(raw)
+        tel.subscribe_position_velocity_ned(lambda d, _u: self.pos_ned.set(d))
+        tel.subscribe_attitude_euler(lambda d, _u: self.euler.set(d))
+        tel.subscribe_flight_mode(lambda d, _u: self.flight_mode.set(d))
+        tel.subscribe_armed(lambda d, _u: self.armed.set(d))
+        tel.subscribe_landed_state(lambda d, _u: self.landed.set(d))
+        self._sync_offboard = Offboard(raw)
+        self._sync_action = Action(raw)
+        self._sync_plugins = [tel, self._sync_offboard, self._sync_action]
+
+    def close(self) -> None:
+        self._sp_pool.shutdown(wait=False, cancel_futures=True)
+        if self.mavsdk is not None:
+            self.mavsdk.destroy()
+
+    # ---- state ----------------------------------------------------------------------------
+
+    def pose(self) -> Pose | None:
+        """Newest autopilot pose (LOCAL_POSITION_NED + ATTITUDE yaw), NED -> ENU."""
+        p, e = self.pos_ned.get(), self.euler.get()
+        if p is None or e is None:
+            return None
+        pos = p[0].position
+        x, y, z = ned_to_enu(pos.north_m, pos.east_m, pos.down_m)
+        theta = yaw_ned_to_enu(math.radians(e[0].yaw_deg))
+        return Pose(x, y, z, theta, min(p[1], e[1]))
+
+    def mode(self) -> FlightMode | None:
+        m = self.flight_mode.get()
+        return None if m is None else m[0]
+
+    def is_armed(self) -> bool:
+        a = self.armed.get()
+        return bool(a and a[0])
+
+    # ---- commands -------------------------------------------------------------------------
+
+    async def send_setpoint(self, forward_m_s: float, down_m_s: float, omega_enu_rad_s: float) -> None:
+        """Body velocity + yaw rate; the one place the law's omega becomes a MAVSDK yawspeed."""
+        sp = VelocityBodyYawspeed(forward_m_s, 0.0, down_m_s, omega_enu_to_yawspeed_deg_s(omega_enu_rad_s))
+        await asyncio.get_running_loop().run_in_executor(self._sp_pool, self._sync_offboard.set_velocity_body, sp)
+
+    async def start_offboard(self) -> None:
+        """Offboard start on the same plugin instance that holds our setpoint (raises OffboardError)."""
+        await asyncio.get_running_loop().run_in_executor(None, self._sync_offboard.start)
+
+    def hold_now(self) -> bool:
+        """Command Hold from any thread (the watchdog's path). True if the autopilot accepted."""
+        with self._hold_lock:
+            try:
+                self._sync_action.hold()
+                return True
+            except Exception:  # noqa: BLE001 - a dead link must not kill the watchdog
+                return False

@@ -1,0 +1,337 @@
+"""The per-UAV program (``companion fly``): one asyncio program per UAV, no global state.
+
+Lifecycle, every transition logged with its reason:
+
+    CONNECT -> PREFLIGHT -> ARM -> TAKEOFF -> READY -> FLY -> ARRIVED -> DONE
+                                         any step -> ABORT (Hold, or Land) -> DONE
+
+- READY: announce readiness over Zenoh, wait until every UAV of the mission is ready, start at
+  the agreed epoch (last ready stamp + ``flight.start_delay_s``); stream hover setpoints and
+  switch to offboard before it (bounded retries).
+- FLY: at ``control.rate_hz``: newest pose, the law (the same core function as the simulator),
+  setpoint forward = v, right = 0, down = altitude hold, yaw rate from omega (converted in
+  ``companion.core.frames``); this UAV's value to its peers.
+- Failsafes: stale pose -> Hold; a watchdog *thread* commands Hold when no setpoint was produced
+  for ``flight.watchdog_s`` (MAVSDK would re-send the last one forever); a mode change away from
+  offboard (pilot) -> stop commanding at once, never re-enter offboard, tell the peers; leaving
+  the arena -> Hold; lost peers leave the consensus (timeout or liveliness).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import logging
+import math
+import threading
+import time
+from dataclasses import dataclass
+from enum import StrEnum
+
+from mavsdk.asyncio.plugins.telemetry import FlightMode
+
+from companion.config import MissionConfig, law_config
+from companion.core.law import LawState, Obs, step
+from companion.io.autopilot import Autopilot, Pose
+from companion.io.flightlog import FlightLog
+from companion.io.peers import PeerLink
+from companion.io.zenoh_link import ZenohSettings
+
+log = logging.getLogger("companion.node")
+
+
+class State(StrEnum):
+    CONNECT = "connect"
+    PREFLIGHT = "preflight"
+    ARM = "arm"
+    TAKEOFF = "takeoff"
+    READY = "ready"
+    FLY = "fly"
+    ARRIVED = "arrived"
+    ABORT = "abort"
+    DONE = "done"
+
+
+class Abort(Exception):
+    """Leave the mission; ``hold`` says whether we may still command the vehicle."""
+
+    def __init__(self, why: str, hold: bool = True) -> None:
+        super().__init__(why)
+        self.why = why
+        self.hold = hold
+
+
+@dataclass
+class NodeOptions:
+    cfg: MissionConfig
+    uav_id: int
+    connect_url: str
+    zenoh: ZenohSettings
+    log_path: str | None = None
+    pose_source: str = "autopilot"
+
+
+class Watchdog(threading.Thread):
+    """Independent of the event loop: Hold if the loop stops producing setpoints."""
+
+    def __init__(self, node: Node, timeout_s: float) -> None:
+        super().__init__(daemon=True, name="watchdog")
+        self.node, self.timeout_s = node, timeout_s
+        self.armed = False
+        self.fired = False
+        self.stop_event = threading.Event()
+
+    def run(self) -> None:
+        while not self.stop_event.wait(0.05):
+            last = self.node.last_setpoint_m
+            if self.armed and not self.fired and time.monotonic() - last > self.timeout_s:
+                self.fired = True
+                ok = self.node.ap.hold_now()
+                gap = time.monotonic() - last
+                self.node.event(f"watchdog: no setpoint for {gap:.2f} s, Hold {'sent' if ok else 'FAILED'}")
+
+
+class Node:
+    def __init__(self, opts: NodeOptions) -> None:
+        self.o = opts
+        cfg = opts.cfg
+        self.idx = cfg.index_of(opts.uav_id)
+        self.uav = cfg.uavs[self.idx]
+        self.ap = Autopilot()
+        team = [u.id for u in cfg.uavs]
+        neighbours = [cfg.uavs[j].id for j in cfg.neighbours(self.idx)]
+        self.peers = PeerLink(
+            cfg.mission.name,
+            opts.uav_id,
+            team,
+            neighbours,
+            opts.zenoh,
+            cfg.comms.peer_timeout_s,
+            cfg.comms.max_plausible_s,
+        )
+        self.state = State.CONNECT
+        target = (self.uav.target_x_m, self.uav.target_y_m, self.uav.speed_m_s, self.uav.max_yaw_rate_rad_s)
+        self.flog = FlightLog(opts.log_path, neighbours, target) if opts.log_path else None
+        self.last_setpoint_m = time.monotonic()
+        self.watchdog = Watchdog(self, cfg.flight.watchdog_s)
+        self.events: list[str] = []
+        self.result = "aborted"
+        self.offboard_ack_m: float | None = None  # when the autopilot accepted offboard
+        self.offboard_seen = False  # telemetry (1 Hz heartbeat) has shown OFFBOARD since
+
+    # ---- bookkeeping ----------------------------------------------------------------------
+
+    def event(self, text: str) -> None:
+        self.events.append(text)
+        log.warning("uav %s: %s", self.o.uav_id, text)
+        if self.flog:
+            self.flog.event(time.time(), self.state.value, text)
+
+    def goto(self, state: State, why: str) -> None:
+        self.event(f"state {self.state.value} -> {state.value}: {why}")
+        self.state = state
+
+    # ---- lifecycle ------------------------------------------------------------------------
+
+    async def run(self) -> int:
+        try:
+            await self.peers.open()
+            await self.ap.connect(self.o.connect_url)
+            self.goto(State.PREFLIGHT, "autopilot connected")
+            await self._preflight()
+            self.goto(State.ARM, "preflight done")
+            await self._arm_and_takeoff()
+            self.goto(State.READY, f"at {self.o.cfg.mission.altitude_m} m")
+            start_epoch = await self._ready()
+            self.goto(State.FLY, f"start epoch {start_epoch:.3f}")
+            await self._fly(start_epoch)
+            await self._finish_arrived()
+            self.result = "arrived"
+            return 0
+        except Abort as exc:
+            await self._abort(exc)
+            return 1
+        except (ConnectionError, OSError) as exc:
+            await self._abort(Abort(f"link: {exc}"))
+            return 1
+        finally:
+            self.watchdog.stop_event.set()
+            self.goto(State.DONE, self.result)
+            if self.flog:
+                self.flog.close()
+            self.peers.close()
+            self.ap.close()
+
+    async def _preflight(self) -> None:
+        t_end = time.monotonic() + 20.0
+        while time.monotonic() < t_end:
+            h = await self.ap.telemetry.health()
+            if h.is_armable and h.is_local_position_ok:
+                break
+            await asyncio.sleep(0.2)
+        else:
+            raise Abort("preflight: not armable / no local position after 20 s", hold=False)
+        try:
+            loss = await self.ap.param.get_param_float("COM_OF_LOSS_T")
+            if loss > 1.0:
+                self.event(f"warning: COM_OF_LOSS_T = {loss:.1f} s (PX4 waits that long before its own failsafe)")
+        except Exception as exc:  # noqa: BLE001 - a missing param is a warning, not a stop
+            self.event(f"warning: cannot read COM_OF_LOSS_T ({exc})")
+
+    async def _arm_and_takeoff(self) -> None:
+        alt = self.o.cfg.mission.altitude_m
+        await self.ap.action.set_takeoff_altitude(alt)
+        await self.ap.action.arm()
+        self.goto(State.TAKEOFF, "armed")
+        await self.ap.action.takeoff()
+        t_end = time.monotonic() + self.o.cfg.flight.takeoff_timeout_s
+        while time.monotonic() < t_end:
+            p = self.ap.pose()
+            if p is not None and abs(p.z_m - alt) < 0.1 and self.ap.mode() == FlightMode.HOLD:
+                return
+            await asyncio.sleep(0.1)
+        raise Abort("takeoff did not reach the mission altitude in time")
+
+    async def _ready(self) -> float:
+        """Announce, wait for all, agree on a start epoch, be in offboard by then."""
+        cfg = self.o.cfg
+        my_ready = time.time()
+        self.peers.ready[self.o.uav_id] = my_ready
+        team = {u.id for u in cfg.uavs}
+        period = 1.0 / cfg.control.rate_hz
+        t_end = time.monotonic() + cfg.flight.ready_timeout_s
+        start_epoch = None
+        streamed_since = None
+        tries = 0
+        next_try = 0.0
+        while True:
+            self.peers.publish(my_ready, cfg.control.law, "ready")
+            if start_epoch is None and team <= set(self.peers.ready):
+                start_epoch = max(self.peers.ready[i] for i in team) + cfg.flight.start_delay_s
+                self.event(f"team ready: start at epoch {start_epoch:.3f}")
+            if start_epoch is not None:
+                await self._hover_setpoint()
+                streamed_since = streamed_since or time.monotonic()
+                in_offboard = self.offboard_ack_m is not None
+                if not in_offboard and time.monotonic() - streamed_since > 1.2 and time.monotonic() >= next_try:
+                    tries += 1
+                    try:
+                        await self.ap.start_offboard()
+                        self.offboard_ack_m = time.monotonic()
+                        self.watchdog.armed = True
+                        if not self.watchdog.is_alive():
+                            self.watchdog.start()
+                    except Exception as exc:  # noqa: BLE001 - OffboardError: retry, bounded
+                        self.event(f"offboard start refused ({exc}), try {tries}/{cfg.flight.offboard_retries}")
+                        if tries >= cfg.flight.offboard_retries:
+                            raise Abort("offboard refused by the autopilot") from None
+                        next_try = time.monotonic() + 0.5
+                if time.time() >= start_epoch:
+                    if self.offboard_ack_m is None:
+                        raise Abort("not in offboard at the start epoch")
+                    return start_epoch
+            if time.monotonic() > t_end:
+                raise Abort("team not ready in time")
+            await asyncio.sleep(period)
+
+    async def _hover_setpoint(self) -> None:
+        p = self.ap.pose()
+        down = self._down(p) if p else 0.0
+        await self.ap.send_setpoint(0.0, down, 0.0)
+        self.last_setpoint_m = time.monotonic()
+
+    def _down(self, p: Pose) -> float:
+        f = self.o.cfg.flight
+        return max(-f.max_climb_m_s, min(f.max_climb_m_s, f.altitude_gain * (p.z_m - self.o.cfg.mission.altitude_m)))
+
+    async def _fly(self, start_epoch: float) -> None:
+        cfg, u = self.o.cfg, self.uav
+        lcfg = law_config(cfg)
+        lstate = LawState()
+        period = 1.0 / cfg.control.rate_hz
+        radius = cfg.mission.arrival_radius_m
+        next_tick = time.monotonic()
+        t_limit = time.monotonic() + cfg.flight.max_flight_s
+        last_tick = None
+        while True:
+            tick_m = time.monotonic()
+            now = time.time()
+            pose = self.ap.pose()
+            if pose is None or tick_m - pose.received_s > cfg.flight.pose_timeout_s:
+                age = math.inf if pose is None else tick_m - pose.received_s
+                raise Abort(f"pose lost (age {age:.2f} s)")
+            mode = self.ap.mode()
+            if mode == FlightMode.OFFBOARD:
+                self.offboard_seen = True
+            elif not self.offboard_seen and tick_m - self.offboard_ack_m > 3.0:
+                raise Abort("offboard accepted but never reported by the autopilot")
+            elif self.offboard_seen:
+                self.watchdog.armed = False
+                self.peers.publish(0.0, cfg.control.law, "withdrawn")
+                raise Abort(
+                    f"mode changed to {getattr(mode, 'name', mode)} (pilot takeover): stop commanding", hold=False
+                )
+            if cfg.arena.enabled and not self._in_arena(pose):
+                raise Abort(f"left the arena at ({pose.x_m:.2f}, {pose.y_m:.2f}, {pose.z_m:.2f})")
+            if tick_m > t_limit:
+                raise Abort("no arrival within flight.max_flight_s")
+            obs = Obs(
+                pose.x_m, pose.y_m, pose.theta_rad, u.target_x_m, u.target_y_m, u.speed_m_s, u.max_yaw_rate_rad_s, now
+            )
+            nmax = self.peers.neighbour_max(now)
+            omega, value, lstate, counts = step(obs, nmax, lstate, lcfg)
+            down = self._down(pose)
+            await self.ap.send_setpoint(u.speed_m_s, down, float(omega))
+            sent_m = time.monotonic()
+            self.last_setpoint_m = sent_m
+            self.peers.publish(float(value), cfg.control.law, "fly")
+            r = math.hypot(u.target_x_m - pose.x_m, u.target_y_m - pose.y_m)
+            if self.flog:
+                self.flog.row(
+                    now,
+                    pose,
+                    r,
+                    lstate,
+                    value,
+                    nmax,
+                    float(omega),
+                    u.speed_m_s,
+                    down,
+                    getattr(mode, "name", str(mode)),
+                    self.state.value,
+                    self.peers.table.ages(now),
+                    tick_m - last_tick if last_tick else 0.0,
+                    tick_m - pose.received_s,
+                    sent_m - pose.received_s,
+                )
+            last_tick = tick_m
+            if r <= radius and counts:
+                self.goto(State.ARRIVED, f"within {r:.3f} m of the target at epoch {now:.3f}")
+                return
+            next_tick += period
+            await asyncio.sleep(max(0.0, next_tick - time.monotonic()))
+
+    def _in_arena(self, p: Pose) -> bool:
+        a = self.o.cfg.arena
+        return a.x_min_m <= p.x_m <= a.x_max_m and a.y_min_m <= p.y_m <= a.y_max_m and p.z_m <= a.z_max_m
+
+    async def _finish_arrived(self) -> None:
+        self.watchdog.armed = False
+        self.peers.publish(0.0, self.o.cfg.control.law, "arrived")
+        await self.ap.action.hold()
+        if self.o.cfg.flight.land_on_arrival:
+            await self.ap.action.land()
+            t_end = time.monotonic() + 30
+            while self.ap.is_armed() and time.monotonic() < t_end:
+                await asyncio.sleep(0.2)
+
+    async def _abort(self, exc: Abort) -> None:
+        self.watchdog.armed = False
+        self.result = f"aborted: {exc.why}"
+        self.goto(State.ABORT, exc.why)
+        try:
+            self.peers.publish(0.0, self.o.cfg.control.law, "withdrawn")
+        except Exception:  # noqa: BLE001 - the peers may be the thing that failed
+            pass
+        if exc.hold and self.ap.system is not None:
+            ok = await asyncio.get_running_loop().run_in_executor(None, self.ap.hold_now)
+            self.event(f"Hold {'commanded' if ok else 'could not be sent'}")

@@ -1,0 +1,110 @@
+"""``companion fly`` end to end: two fake PX4 processes, two companion processes, real Zenoh on loopback."""
+
+from __future__ import annotations
+
+import csv
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def sitl_mission(tmp: Path) -> Path:
+    """Table I set 1 with the quadrotor response the fake flies (0.2 s lags) and R = 5 cm."""
+    text = (ROOT / "mission_configs" / "table1_set1.toml").read_text()
+    for old, new in (
+        ("yaw_rate_lag_s = 0.0", "yaw_rate_lag_s = 0.2"),
+        ("velocity_lag_s = 0.0", "velocity_lag_s = 0.2"),
+        ("arrival_radius_m = 0.01", "arrival_radius_m = 0.05"),
+    ):
+        assert old in text
+        text = text.replace(old, new)
+    p = tmp / "set1_sitl.toml"
+    p.write_text(text)
+    return p
+
+
+def read_log(path: Path) -> tuple[list[dict], list[str]]:
+    rows, events = [], []
+    with path.open() as f:
+        for row in csv.DictReader(f):
+            (events.append(row["event"]) if row["event"] else rows.append(row))
+    return rows, events
+
+
+def test_two_companions_fly_table1_set1_and_arrive_together(tmp_path: Path) -> None:
+    mission = sitl_mission(tmp_path)
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-m", "sitl.fake_px4", "--instance", str(i), "--config", str(mission)],
+            cwd=ROOT,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
+        for i in (0, 1)
+    ]
+    flies = []
+    try:
+        for uav, me, other in ((1, 7460, 7461), (2, 7461, 7460)):
+            flies.append(
+                subprocess.Popen(
+                    [
+                        sys.executable,
+                        "-m",
+                        "companion.cli",
+                        "fly",
+                        "--config",
+                        str(mission),
+                        "--uav",
+                        str(uav),
+                        "--zenoh-listen",
+                        f"tcp/127.0.0.1:{me}",
+                        "--zenoh-connect",
+                        f"tcp/127.0.0.1:{other}",
+                        "--no-multicast",
+                        "--log",
+                        str(tmp_path / f"uav{uav}.csv"),
+                    ],
+                    cwd=ROOT,
+                    stdout=subprocess.PIPE,
+                    stderr=subprocess.STDOUT,
+                    text=True,
+                )
+            )
+        outs = [p.communicate(timeout=120)[0] for p in flies]
+        assert [p.returncode for p in flies] == [0, 0], outs
+    finally:
+        for p in flies + procs:
+            if p.poll() is None:
+                p.terminate()
+                p.wait(10)
+    logs = [read_log(tmp_path / f"uav{u}.csv") for u in (1, 2)]
+    for rows, events in logs:
+        states = [e for e in events if e.startswith("state")]
+        assert [s.split(":")[0] for s in states] == [
+            "state connect -> preflight",
+            "state preflight -> arm",
+            "state arm -> takeoff",
+            "state takeoff -> ready",
+            "state ready -> fly",
+            "state fly -> arrived",
+            "state arrived -> done",
+        ]
+        period = np.array([float(r["tick_period_s"]) for r in rows[1:]])
+        assert abs(np.median(period) - 0.02) < 0.003  # 50 Hz held
+        assert max(float(r["pose_age_s"]) for r in rows) < 0.1
+    # |r1 - r2| at the first arrival (the other UAV's r interpolated at that instant)
+    t_arr = [float(rows[-1]["t_s"]) for rows, _ in logs]
+    first = int(np.argmin(t_arr))
+    t_star = t_arr[first]
+    r_first = float(logs[first][0][-1]["r_m"])
+    other = logs[1 - first][0]
+    t_o = np.array([float(r["t_s"]) for r in other])
+    r_o = np.array([float(r["r_m"]) for r in other])
+    r_other = float(np.interp(t_star, t_o, r_o))
+    assert abs(r_other - r_first) <= 0.05, (r_first, r_other)
+    assert t_star - float(logs[first][0][0]["t_s"]) == pytest.approx(15.9, abs=1.5)  # ~ max T_i(0)
