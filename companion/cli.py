@@ -107,7 +107,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
         multicast=not args.no_multicast,
         config_file=args.zenoh_config,
     )
-    node = Node(NodeOptions(cfg, args.uav, url, zs, args.log, args.pose))
+    node = Node(NodeOptions(cfg, args.uav, url, zs, args.log, args.pose, args.forward_mocap))
     rc = asyncio.run(node.run())
     print(f"companion fly: uav {args.uav}: {node.result}")
     return rc
@@ -136,6 +136,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--connect", help="MAVSDK URL (default udpin://0.0.0.0:14540+index; e.g. serial:///dev/ttyAMA0:921600)"
     )
     f.add_argument("--pose", choices=["autopilot", "mocap"], default="autopilot")
+    f.add_argument("--forward-mocap", action="store_true", help="forward the mocap pose to PX4 (EKF2 vision)")
     f.add_argument("--zenoh-config", help="a Zenoh JSON5 config file")
     f.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT")
     f.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT")

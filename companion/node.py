@@ -67,7 +67,10 @@ class NodeOptions:
     connect_url: str
     zenoh: ZenohSettings
     log_path: str | None = None
-    pose_source: str = "autopilot"
+    pose_source: str = "autopilot"  # or "mocap" (Zenoh)
+    forward_mocap: bool = False  # forward the mocap pose to PX4 (VISION_POSITION_ESTIMATE)
+    stall_at_s: float | None = None  # fault injection: block the event loop once, this long into FLY
+    stall_for_s: float = 2.0
 
 
 class Watchdog(threading.Thread):
@@ -117,6 +120,7 @@ class Node:
         self.result = "aborted"
         self.offboard_ack_m: float | None = None  # when the autopilot accepted offboard
         self.offboard_seen = False  # telemetry (1 Hz heartbeat) has shown OFFBOARD since
+        self.mocap = None
 
     # ---- bookkeeping ----------------------------------------------------------------------
 
@@ -136,6 +140,11 @@ class Node:
         try:
             await self.peers.open()
             await self.ap.connect(self.o.connect_url)
+            if self.o.pose_source == "mocap":
+                from companion.io.mocap_source import MocapSource
+
+                fwd = self.ap.system if self.o.forward_mocap else None
+                self.mocap = MocapSource(self.peers.session, self.o.cfg.mission.name, self.o.uav_id, fwd)
             self.goto(State.PREFLIGHT, "autopilot connected")
             await self._preflight()
             self.goto(State.ARM, "preflight done")
@@ -158,6 +167,8 @@ class Node:
             self.goto(State.DONE, self.result)
             if self.flog:
                 self.flog.close()
+            if self.mocap is not None:
+                self.mocap.close()
             self.peers.close()
             self.ap.close()
 
@@ -255,7 +266,9 @@ class Node:
         while True:
             tick_m = time.monotonic()
             now = time.time()
-            pose = self.ap.pose()
+            if self.watchdog.fired:
+                raise Abort("watchdog fired: the control loop stalled, Hold was commanded")
+            pose = self.pose()
             if pose is None or tick_m - pose.received_s > cfg.flight.pose_timeout_s:
                 age = math.inf if pose is None else tick_m - pose.received_s
                 raise Abort(f"pose lost (age {age:.2f} s)")
@@ -277,6 +290,8 @@ class Node:
             obs = Obs(
                 pose.x_m, pose.y_m, pose.theta_rad, u.target_x_m, u.target_y_m, u.speed_m_s, u.max_yaw_rate_rad_s, now
             )
+            while self.peers.events:  # peer joins, leaves, withdrawals: into the log
+                self.event(self.peers.events.pop(0)[1])
             nmax = self.peers.neighbour_max(now)
             omega, value, lstate, counts = step(obs, nmax, lstate, lcfg)
             down = self._down(pose)
@@ -304,11 +319,19 @@ class Node:
                     sent_m - pose.received_s,
                 )
             last_tick = tick_m
+            if self.o.stall_at_s is not None and now - start_epoch > self.o.stall_at_s:
+                self.o.stall_at_s = None
+                self.event(f"fault injection: event loop stalls for {self.o.stall_for_s} s")
+                time.sleep(self.o.stall_for_s)  # deliberately blocking: the watchdog must act
             if r <= radius and counts:
                 self.goto(State.ARRIVED, f"within {r:.3f} m of the target at epoch {now:.3f}")
                 return
             next_tick += period
             await asyncio.sleep(max(0.0, next_tick - time.monotonic()))
+
+    def pose(self) -> Pose | None:
+        """Newest pose from the configured source (never a queued one)."""
+        return self.mocap.pose() if self.mocap is not None else self.ap.pose()
 
     def _in_arena(self, p: Pose) -> bool:
         a = self.o.cfg.arena

@@ -96,6 +96,7 @@ class LawState:
     in_d: Any = False
     deadline_s: Any = NEG_INF
     locked: Any = False
+    heard: Any = False  # has ever heard a neighbour
     lock_deadline_s: Any = NEG_INF
     omega_act: Any = 0.0  # modelled yaw rate of the vehicle at the last tick
     omega_cmd: Any = 0.0  # command sent at the last tick
@@ -116,6 +117,7 @@ class LawState:
             in_d=np.zeros(n, bool),
             deadline_s=np.full(n, NEG_INF),
             locked=np.zeros(n, bool),
+            heard=np.zeros(n, bool),
             lock_deadline_s=np.full(n, NEG_INF),
             omega_act=np.zeros(n),
             omega_cmd=np.zeros(n),
@@ -233,8 +235,9 @@ def robust_step(obs: Obs, neighbour_max: Any, state: LawState, cfg: LawConfig) -
     k_eff = cfg.k_theta if dt <= 0.0 else min(cfg.k_theta, 0.5 / dt)
     omega_p = xp.clip(omega_ff + k_eff * side * (p - p_d), -wbar, wbar)
     omega = xp.where(in_d, -side * wbar, omega_p)
-    # Until a UAV has heard its team its deadline is only its own: no lock, no arrival.
-    heard = xp.logical_or(neighbour_max > NEG_INF, not cfg.expect_peers)
+    # Until a UAV has heard its team its deadline is only its own: no lock, no arrival. Once
+    # heard, always: a team that later loses its peers still arrives.
+    heard = xp.logical_or(xp.logical_or(neighbour_max > NEG_INF, not cfg.expect_peers), state.heard)
     lock_now = xp.logical_and(
         xp.logical_and(length / v < cfg.lock_T_s, xp.abs(slack) < 0.05),
         xp.logical_and(xp.logical_not(locked_prev), heard),
@@ -248,6 +251,7 @@ def robust_step(obs: Obs, neighbour_max: Any, state: LawState, cfg: LawConfig) -
         in_d=in_d,
         deadline_s=deadline,
         locked=locked,
+        heard=heard,
         lock_deadline_s=lock_deadline,
         omega_act=w_a,
         omega_cmd=omega,

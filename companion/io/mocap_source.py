@@ -1,0 +1,77 @@
+"""Pose from motion capture over Zenoh (the layout ``sitl.mocap`` publishes, see ``companion.protocol``).
+
+Keeps the newest sample only; its age counts from the measurement stamp (wall clock,
+synchronised), not from its arrival, so mocap latency is part of the pose age. Optionally
+forwards each pose to PX4 as VISION_POSITION_ESTIMATE (MAVSDK mocap plugin) at most
+``forward_hz`` times a second, as EKF2 wants for flight on mocap.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from collections import Counter
+from concurrent.futures import ThreadPoolExecutor
+
+from companion import protocol
+from companion.core.frames import enu_to_ned, yaw_enu_to_ned
+from companion.io.autopilot import Pose
+from companion.io.zenoh_link import subscribe_to_loop
+
+
+class MocapSource:
+    def __init__(self, session, mission: str, uav_id: int, forward_system=None, forward_hz: float = 40.0) -> None:
+        self.uav_id = uav_id
+        self.latest: Pose | None = None
+        self.last_seq = -1
+        self.rejected: Counter = Counter()
+        self.forwarded = 0
+        self._fwd = None
+        self._fwd_period = 1.0 / forward_hz if forward_hz > 0 else math.inf
+        self._fwd_next = 0.0
+        if forward_system is not None:
+            from mavsdk.plugins.mocap import Mocap
+
+            self._fwd = Mocap(forward_system._system)
+            self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mocap-forward")
+        loop = asyncio.get_running_loop()
+        self.sub = subscribe_to_loop(session, protocol.key(mission, "mocap", uav_id), loop, self._on_sample)
+
+    def _on_sample(self, key: str, data: bytes) -> None:
+        try:
+            p = protocol.decode_mocap(data, protocol.id_from_key(key))
+        except protocol.ProtocolError as exc:
+            self.rejected[exc.reason] += 1
+            return
+        if p.seq <= self.last_seq:
+            self.rejected["replayed_or_reordered"] += 1
+            return
+        self.last_seq = p.seq
+        age = max(0.0, time.time() - p.stamp_s)
+        self.latest = Pose(p.x_m, p.y_m, p.z_m, p.yaw_rad, time.monotonic() - age)
+        if self._fwd is not None and time.monotonic() >= self._fwd_next:
+            self._fwd_next = time.monotonic() + self._fwd_period
+            self._pool.submit(self._forward, p)
+
+    def _forward(self, p: protocol.MocapPose) -> None:
+        from mavsdk.plugins.mocap import AngleBody, Covariance, PositionBody, VisionPositionEstimate
+
+        n, e, d = enu_to_ned(p.x_m, p.y_m, p.z_m)
+        est = VisionPositionEstimate(
+            0, PositionBody(n, e, d), AngleBody(0.0, 0.0, yaw_enu_to_ned(p.yaw_rad)), Covariance([math.nan]), 0
+        )
+        try:
+            self._fwd.set_vision_position_estimate(est)
+            self.forwarded += 1
+        except Exception:  # noqa: BLE001 - a failed forward is counted, never fatal
+            self.rejected["forward_failed"] += 1
+
+    def pose(self) -> Pose | None:
+        return self.latest
+
+    def close(self) -> None:
+        try:
+            self.sub.undeclare()
+        except Exception:  # noqa: BLE001
+            pass
