@@ -113,6 +113,19 @@ def cmd_fly(args: argparse.Namespace) -> int:
     return rc
 
 
+def cmd_plot(args: argparse.Namespace) -> int:
+    from companion.io.plots import plot_flight_logs
+
+    try:
+        files = plot_flight_logs(args.logs, args.out, args.title)
+    except (OSError, ValueError, KeyError) as exc:
+        print(f"companion plot: {exc}", file=sys.stderr)
+        return 2
+    for f in files:
+        print(f"wrote {f}")
+    return 0
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from companion.bench import run_all
 
@@ -144,6 +157,11 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--log", help="flight log CSV path")
     f.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE")
     f.set_defaults(func=cmd_fly)
+    pl = sub.add_parser("plot", help="the paper's Fig. 10 from `companion fly` logs")
+    pl.add_argument("logs", nargs="+", help="flight log CSVs, one per UAV")
+    pl.add_argument("--out", default="plots", help="output directory")
+    pl.add_argument("--title", default="flight")
+    pl.set_defaults(func=cmd_plot)
     b = sub.add_parser("bench", help="print speed figures (no pass/fail)")
     b.add_argument("--quick", action="store_true", help="smaller sizes, for a smoke run")
     b.set_defaults(func=cmd_bench)

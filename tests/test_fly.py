@@ -108,3 +108,23 @@ def test_two_companions_fly_table1_set1_and_arrive_together(tmp_path: Path) -> N
     r_other = float(np.interp(t_star, t_o, r_o))
     assert abs(r_other - r_first) <= 0.05, (r_first, r_other)
     assert t_star - float(logs[first][0][0]["t_s"]) == pytest.approx(15.9, abs=1.5)  # ~ max T_i(0)
+    # the paper's Fig. 10 from the two logs
+    p = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "companion.cli",
+            "plot",
+            str(tmp_path / "uav1.csv"),
+            str(tmp_path / "uav2.csv"),
+            "--out",
+            str(tmp_path / "fig10"),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert p.returncode == 0, p.stderr
+    for name in ("trajectories", "virtual_time", "control"):
+        assert (tmp_path / "fig10" / f"{name}.png").stat().st_size > 10_000

@@ -76,3 +76,53 @@ def write_mission_plots(
         fig.savefig(files[-1], dpi=120, bbox_inches="tight")
         plt.close(fig)
     return files
+
+
+def read_flight_log(path: str | Path) -> dict[str, np.ndarray]:
+    """The tick rows (not the event rows) of a ``companion fly`` CSV as float arrays."""
+    import csv
+
+    cols = ("t_s", "x_m", "y_m", "T_s", "r_m", "omega_rad_s")
+    data: dict[str, list[float]] = {c: [] for c in cols}
+    with Path(path).open() as f:
+        for row in csv.DictReader(f):
+            if row["event"] or row["state"] != "fly":
+                continue
+            for c in cols:
+                data[c].append(float(row[c]))
+    if not data["t_s"]:
+        raise ValueError(f"{path}: no flight rows (state 'fly')")
+    return {c: np.asarray(v) for c, v in data.items()}
+
+
+def plot_flight_logs(paths: list[str], out_dir: str | Path, title: str = "flight") -> list[Path]:
+    """The paper's Fig. 10 from flight logs: trajectories with snapshots at t = i t*/4, T_i, omega_i."""
+    logs = [read_flight_log(p) for p in paths]
+    t0 = min(lg["t_s"][0] for lg in logs)
+    t_star = min(lg["t_s"][-1] for lg in logs) - t0  # the first arrival ends the first log
+    end = max(lg["t_s"][-1] for lg in logs) - t0
+    grid = np.linspace(0.0, end, 2000)
+
+    def on_grid(name: str) -> np.ndarray:
+        out = np.full((grid.size, len(logs)), np.nan)
+        for i, lg in enumerate(logs):
+            t = lg["t_s"] - t0
+            inside = (grid >= t[0]) & (grid <= t[-1])
+            out[inside, i] = np.interp(grid[inside], t, lg[name])
+        return out
+
+    targets = np.array([[lg["x_m"][-1], lg["y_m"][-1]] for lg in logs])
+    ids = list(range(1, len(logs) + 1))
+    return write_mission_plots(
+        out_dir,
+        grid,
+        on_grid("x_m"),
+        on_grid("y_m"),
+        on_grid("T_s"),
+        on_grid("r_m"),
+        on_grid("omega_rad_s"),
+        targets,
+        ids,
+        t_star,
+        title,
+    )
