@@ -52,7 +52,9 @@ async def fly_one(
 ) -> tuple[Node, FakePX4, int]:
     path = mission(tmp, extra=extra)
     cfg = load(path)
-    fake = FakePX4(_fake_cfg(instance, 0, path), faults)
+    fcfg = _fake_cfg(instance, 0, path)
+    fcfg.vision = pose == "mocap"  # EKF2 on mocap: the companion must forward it or PX4 won't arm
+    fake = FakePX4(fcfg, faults)
     await fake.start()
     port = 7470 + instance
     pub = session = None
@@ -105,7 +107,8 @@ def test_pose_lost_means_hold(tmp_path: Path) -> None:
         await asyncio.sleep(1.0)
         pub.blackout(3.0)
 
-    node, fake, rc = asyncio.run(fly_one(tmp_path, 34, during=during, pose="mocap"))
+    node, fake, rc = asyncio.run(fly_one(tmp_path, 34, during=during, pose="mocap", forward_mocap=True))
+    assert node.mocap.forwarded > 50  # it armed at all only because the pose reached PX4's EKF
     assert rc == 1 and node.result.startswith("aborted: pose lost")
     assert fake.mode == px4.HOLD
     assert any("pose lost" in e for e in events(tmp_path / "uav1.csv"))

@@ -43,6 +43,7 @@ class PeerLink:
         self.table = NeighbourTable(frozenset(self.neighbours), self.timeout_s)
         self.seq = 0
         self.session = None
+        self.silent: set[int] = set()
 
     async def open(self) -> None:
         loop = asyncio.get_running_loop()
@@ -121,5 +122,11 @@ class PeerLink:
             self.alive.add(uid)
 
     def neighbour_max(self, now_s: float) -> float:
-        vals = self.table.fresh(now_s).values()
-        return max(vals) if vals else float("-inf")
+        fresh = self.table.fresh(now_s)
+        for uid, age in self.table.ages(now_s).items():  # silent past the timeout: log it once
+            if uid not in fresh and uid not in self.silent:
+                self.silent.add(uid)
+                self.events.append((now_s, f"peer {uid} silent for {age:.1f} s: left the consensus"))
+            elif uid in fresh:
+                self.silent.discard(uid)
+        return max(fresh.values()) if fresh else float("-inf")
