@@ -113,6 +113,40 @@ def cmd_fly(args: argparse.Namespace) -> int:
     return rc
 
 
+def cmd_replay(args: argparse.Namespace) -> int:
+    from sitl.kinematic import run
+    from sitl.replay import ReplayError, run_sitl
+
+    rows, rc = [], 0
+    for config in args.configs:
+        name = Path(config).stem
+        out = Path(args.out) / name
+        if args.engine == "kinematic":
+            s = run(load(config, args.set or []), record=False).summary
+        else:
+            try:
+                s = run_sitl(config, args.set or [], out)
+            except ReplayError as exc:
+                print(f"companion replay: {name}: FAILED: {exc}", file=sys.stderr)
+                return 1
+        rows.append(s)
+        rc = max(rc, 0 if s["ok"] else 1)
+        if args.json:
+            print(json.dumps(s))
+        else:
+            print(_human(s))
+            if args.engine == "sitl":
+                print(f"  report: {out / 'report.md'}")
+    if len(rows) > 1 and not args.json:
+        print("\nmission               engine     arrived  ratio   spread_s  ok")
+        for s in rows:
+            print(
+                f"{s['mission']:<20}  {s['engine']:<9}  {s['arrived']}/{s['n']:<5}  {_fmt(s['ratio'], 3):>6}"
+                f"  {_fmt(s['spread_s'], 4):>8}  {s['ok']}"
+            )
+    return rc
+
+
 def cmd_plot(args: argparse.Namespace) -> int:
     from companion.io.plots import plot_flight_logs
 
@@ -157,6 +191,13 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--log", help="flight log CSV path")
     f.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE")
     f.set_defaults(func=cmd_fly)
+    r = sub.add_parser("replay", help="run missions end to end in SITL (fake PX4s + companion processes)")
+    r.add_argument("configs", nargs="+", help="mission TOML files")
+    r.add_argument("--engine", choices=["sitl", "kinematic"], default="sitl")
+    r.add_argument("--out", default="out/replay", help="report directory (one sub-directory per mission)")
+    r.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE")
+    r.add_argument("--json", action="store_true", help="one JSON object per mission")
+    r.set_defaults(func=cmd_replay)
     pl = sub.add_parser("plot", help="the paper's Fig. 10 from `companion fly` logs")
     pl.add_argument("logs", nargs="+", help="flight log CSVs, one per UAV")
     pl.add_argument("--out", default="plots", help="output directory")

@@ -666,14 +666,14 @@ def _param_id(raw: bytes | str) -> str:
     return raw.split("\x00", 1)[0]
 
 
-def config_for_instance(instance: int, mission_path: str | None, **kw) -> FakeConfig:
+def config_for_instance(instance: int, mission_path: str | None, sets: list[str] | None = None, **kw) -> FakeConfig:
     """A fake's configuration from the mission: start pose of UAV ``instance`` and [vehicle]."""
     params = VehicleParams()
     start = (0.0, 0.0, 0.0)
     if mission_path:
         from companion.config import load
 
-        mission = load(mission_path)
+        mission = load(mission_path, sets or [])
         if not 0 <= instance < mission.n:
             raise SystemExit(f"fake_px4: --instance {instance}: the mission has {mission.n} UAVs")
         u = mission.uavs[instance]
@@ -714,6 +714,7 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--config", help="mission TOML: start pose of UAV #instance and the [vehicle] model")
     p.add_argument("--port-base", type=int, default=14540)
     p.add_argument("--vision", action="store_true", help="no GPS: local position only while vision arrives")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="mission override")
     p.add_argument("--mocap-hz", type=float, default=0.0, help="publish ground truth over Zenoh (0: off)")
     p.add_argument("--mocap-latency-s", type=float, default=0.0)
     p.add_argument("--mocap-noise-m", type=float, default=0.0)
@@ -722,13 +723,13 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT")
     p.add_argument("--no-multicast", action="store_true", help="disable Zenoh multicast scouting")
     a = p.parse_args(argv)
-    cfg = config_for_instance(a.instance, a.config, port_base=a.port_base, vision=a.vision)
+    cfg = config_for_instance(a.instance, a.config, a.set, port_base=a.port_base, vision=a.vision)
     mocap = None
     if a.mocap_hz > 0:
         from companion.config import load
         from companion.io.zenoh_link import ZenohSettings
 
-        mission = load(a.config) if a.config else None
+        mission = load(a.config, a.set) if a.config else None
         mocap = {
             "zenoh": ZenohSettings(
                 listen=tuple(a.zenoh_listen), connect=tuple(a.zenoh_connect), multicast=not a.no_multicast

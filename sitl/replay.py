@@ -1,0 +1,168 @@
+"""``companion replay``: a mission end to end in SITL, N fake PX4s + N ``companion fly`` processes.
+
+Zenoh is wired on loopback with explicit endpoints (UAV index i listens on
+``tcp/127.0.0.1:<flight.zenoh_port_base + i>`` and connects to all the others; no router, no
+multicast). Every child is stopped on the way out, on success, on Ctrl-C, or when a child dies
+(then the replay fails, says which child and why, and keeps the logs).
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from companion.config import MissionConfig, load
+from companion.core.dubins import heading_to_target, path_length
+from companion.core.metrics import lower_bound, spread
+from companion.io.plots import plot_flight_logs, read_flight_log
+
+
+class ReplayError(RuntimeError):
+    """A child died or the run could not complete; the message names the child."""
+
+
+def _spawn(args: list[str], log: Path) -> subprocess.Popen:
+    f = log.open("w")
+    return subprocess.Popen([sys.executable, *args], stdout=f, stderr=subprocess.STDOUT, start_new_session=True)
+
+
+def _stop(procs: list[subprocess.Popen]) -> None:
+    for p in procs:
+        if p.poll() is None:
+            p.terminate()
+    end = time.monotonic() + 10
+    for p in procs:
+        try:
+            p.wait(max(0.1, end - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait(5)
+
+
+def run_sitl(config: str, sets: list[str], out: Path, on_tick=None) -> dict:
+    """Fly ``config`` in SITL; return the summary of ``companion sim --json`` with engine 'sitl'."""
+    cfg = load(config, sets)
+    out.mkdir(parents=True, exist_ok=True)
+    n = cfg.n
+    base = cfg.flight.zenoh_port_base
+    set_args = [a for s in sets for a in ("--set", s)]
+    fakes, flies, names = [], [], {}
+    try:
+        for i in range(n):
+            p = _spawn(
+                ["-m", "sitl.fake_px4", "--instance", str(i), "--config", config, *set_args], out / f"fake{i}.out"
+            )
+            fakes.append(p)
+            names[p.pid] = f"fake_px4 instance {i}"
+        for i, u in enumerate(cfg.uavs):
+            zargs = ["--zenoh-listen", f"tcp/127.0.0.1:{base + i}", "--no-multicast"]
+            for j in range(n):
+                if j != i:
+                    zargs += ["--zenoh-connect", f"tcp/127.0.0.1:{base + j}"]
+            p = _spawn(
+                [
+                    "-m",
+                    "companion.cli",
+                    "fly",
+                    "--config",
+                    config,
+                    "--uav",
+                    str(u.id),
+                    *zargs,
+                    "--log",
+                    str(out / f"uav{u.id}.csv"),
+                    *set_args,
+                ],
+                out / f"fly{u.id}.out",
+            )
+            flies.append(p)
+            names[p.pid] = f"companion fly --uav {u.id}"
+        limit = time.monotonic() + cfg.flight.takeoff_timeout_s + cfg.flight.ready_timeout_s + cfg.flight.max_flight_s
+        while any(p.poll() is None for p in flies):
+            for p in fakes:
+                if p.poll() is not None:
+                    raise ReplayError(f"{names[p.pid]} died (exit {p.returncode}); see {out}/fake*.out")
+            for p in flies:
+                if p.poll() not in (None, 0):
+                    raise ReplayError(f"{names[p.pid]} failed (exit {p.returncode}); see {out}/fly*.out")
+            if time.monotonic() > limit:
+                raise ReplayError("the flight did not finish in time")
+            if on_tick:
+                on_tick()
+            time.sleep(0.2)
+        bad = [names[p.pid] for p in flies if p.returncode != 0]
+        if bad:
+            raise ReplayError(f"{', '.join(bad)} did not arrive; see {out}")
+    finally:
+        _stop(flies + fakes)
+    return summarise(cfg, [out / f"uav{u.id}.csv" for u in cfg.uavs], out)
+
+
+def summarise(cfg: MissionConfig, logs: list[Path], out: Path) -> dict:
+    """The same metrics as the kinematic simulator, from the flight logs (true = logged pose)."""
+    data = [read_flight_log(p) for p in logs]
+    t0 = min(d["t_s"][0] for d in data)
+    t_arr = np.array([d["t_s"][-1] for d in data])
+    first = int(np.argmin(t_arr))
+    t_star = float(t_arr[first])
+    dist = np.array([float(np.interp(t_star, d["t_s"], d["r_m"])) for d in data])
+    v = np.array([u.speed_m_s for u in cfg.uavs])
+    rho = np.array([u.rho_m for u in cfg.uavs])
+    x = np.array([u.x_m for u in cfg.uavs])
+    y = np.array([u.y_m for u in cfg.uavs])
+    r0, phi0 = heading_to_target(
+        x,
+        y,
+        np.array([u.theta_rad for u in cfg.uavs]),
+        np.array([u.target_x_m for u in cfg.uavs]),
+        np.array([u.target_y_m for u in cfg.uavs]),
+    )
+    t0_each = path_length(r0, phi0, rho) / v
+    max_t0, lb = lower_bound(r0, phi0, v, rho)
+    s_m, s_s = spread(dist, v, cfg.mission.arrival_radius_m)
+    arrived = len(data)
+    summary = {
+        "mission": cfg.mission.name,
+        "law": cfg.control.law,
+        "engine": "sitl",
+        "n": cfg.n,
+        "arrived": arrived,
+        "fly_throughs": 0,
+        "t_first_s": t_star - t0,
+        "t_last_s": float(t_arr.max()) - t0,
+        "max_T0_s": max_t0,
+        "lower_bound_s": lb,
+        "ratio": (t_star - t0) / lb,
+        "spread_m": s_m,
+        "spread_s": s_s,
+        "ok": bool(arrived == cfg.n and s_s <= cfg.mission.spread_tolerance_s),
+        "uavs": [
+            {"id": u.id, "T0_s": float(t0_each[i]), "t_arrive_s": float(t_arr[i] - t0), "r_at_first_m": float(dist[i])}
+            for i, u in enumerate(cfg.uavs)
+        ],
+    }
+    plots = plot_flight_logs([str(p) for p in logs], out, f"{cfg.mission.name} (SITL)")
+    summary["plots"] = [str(p) for p in plots]
+    (out / "report.md").write_text(report_md(summary))
+    return summary
+
+
+def report_md(s: dict) -> str:
+    lines = [
+        f"# Replay: {s['mission']} ({s['engine']}, {s['law']} law)",
+        "",
+        f"- first arrival t* = {s['t_first_s']:.3f} s, last {s['t_last_s']:.3f} s",
+        f"- max T_i(0) = {s['max_T0_s']:.3f} s, lower bound {s['lower_bound_s']:.3f} s, ratio {s['ratio']:.4f}",
+        f"- spread at t*: {s['spread_m']:.4f} m, {s['spread_s']:.4f} s -> {'OK' if s['ok'] else 'NOT OK'}",
+        "",
+        "| UAV | T_i(0) [s] | arrival [s] | distance at t* [m] |",
+        "|---|---|---|---|",
+    ]
+    for u in s["uavs"]:
+        lines.append(f"| {u['id']} | {u['T0_s']:.3f} | {u['t_arrive_s']:.3f} | {u['r_at_first_m']:.4f} |")
+    lines += [""] + [f"![{Path(p).stem}]({Path(p).name})" for p in s.get("plots", [])]
+    return "\n".join(lines) + "\n"

@@ -1,0 +1,69 @@
+"""``companion replay`` in SITL: fake PX4 and companion processes, Zenoh on loopback."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SITL = [
+    "--set",
+    "vehicle.yaw_rate_lag_s=0.2",
+    "--set",
+    "vehicle.velocity_lag_s=0.2",
+    "--set",
+    "mission.arrival_radius_m=0.05",
+]
+
+
+def pgrep(pattern: str) -> list[str]:
+    p = subprocess.run(["pgrep", "-f", pattern], capture_output=True, text=True)
+    return p.stdout.split()
+
+
+def test_replay_table1_set1_in_sitl(tmp_path: Path) -> None:
+    cfg = tmp_path / "set1.toml"  # a private copy: its path tells this test's children apart
+    cfg.write_text((ROOT / "mission_configs" / "table1_set1.toml").read_text())
+    p = subprocess.run(
+        [sys.executable, "-m", "companion.cli", "replay", str(cfg), "--json", "--out", str(tmp_path), *SITL],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
+    assert p.returncode == 0, p.stderr[-2000:]
+    s = json.loads(p.stdout.strip().splitlines()[-1])
+    assert s["engine"] == "sitl" and s["arrived"] == 2 and s["ok"]
+    assert abs(s["spread_m"]) <= 0.05 and s["ratio"] <= 1.05, s
+    report = (tmp_path / "set1" / "report.md").read_text()
+    assert "| 1 |" in report and "trajectories.png" in report
+    assert not pgrep(str(cfg))  # every child stopped
+
+
+def test_a_child_killed_mid_replay_fails_the_replay_and_leaves_nothing(tmp_path: Path) -> None:
+    cfg = tmp_path / "kill.toml"
+    cfg.write_text((ROOT / "mission_configs" / "table1_set1.toml").read_text())
+    p = subprocess.Popen(
+        [sys.executable, "-m", "companion.cli", "replay", str(cfg), "--out", str(tmp_path), *SITL],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    victim = []
+    end = time.monotonic() + 60
+    while not victim and time.monotonic() < end:
+        time.sleep(0.5)
+        if (tmp_path / "kill" / "uav2.csv").exists() and "fly" in (tmp_path / "kill" / "uav2.csv").read_text():
+            victim = pgrep(f"fly --config {cfg} --uav 2")
+    assert victim, "the flight never started"
+    subprocess.run(["kill", "-9", *victim])
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 1
+    assert "companion fly --uav 2" in err and "FAILED" in err
+    time.sleep(0.5)
+    assert not pgrep(str(cfg))  # no orphans
+    assert (tmp_path / "kill" / "uav1.csv").exists()  # logs kept
