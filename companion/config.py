@@ -447,8 +447,14 @@ def with_overrides(cfg: MissionConfig, **sections: dict[str, Any]) -> MissionCon
     return out
 
 
-def law_config(cfg: MissionConfig) -> LawConfig:
-    """The law's tuning from a mission config: one place, used by sim and fly alike."""
+def law_config(cfg: MissionConfig, steer_by_course: bool = False) -> LawConfig:
+    """The law's tuning from a mission config: one place, used by sim and fly alike.
+
+    A multicopter flying body-frame velocity setpoints turns its *course* through two lags in
+    series (yaw rate, then the velocity vector following the nose). ``steer_by_course`` (the
+    companion steering on the measured course) models them as one lag of the summed time
+    constants; the kinematic simulator's unicycle has only the yaw-rate lag.
+    """
     c = cfg.control
     dt = 1.0 / c.rate_hz if c.rate_hz > 0 else cfg.sim.dt_s
     return LawConfig(
@@ -456,7 +462,7 @@ def law_config(cfg: MissionConfig) -> LawConfig:
         expect_peers=cfg.n > 1,
         k_theta=c.k_theta,
         dt_s=dt,
-        yaw_lag_s=cfg.vehicle.yaw_rate_lag_s,
+        yaw_lag_s=cfg.vehicle.yaw_rate_lag_s + (cfg.vehicle.velocity_lag_s if steer_by_course else 0.0),
         sync_enter_s=c.sync_enter_s,
         sync_leave_s=c.sync_leave_s,
         margin_s=c.margin_s,

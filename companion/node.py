@@ -131,8 +131,8 @@ class Node:
             self.flog.event(time.time(), self.state.value, text)
 
     def goto(self, state: State, why: str) -> None:
-        self.event(f"state {self.state.value} -> {state.value}: {why}")
-        self.state = state
+        old, self.state = self.state, state
+        self.event(f"state {old.value} -> {state.value}: {why}")
 
     # ---- lifecycle ------------------------------------------------------------------------
 
@@ -256,7 +256,8 @@ class Node:
 
     async def _fly(self, start_epoch: float) -> None:
         cfg, u = self.o.cfg, self.uav
-        lcfg = law_config(cfg)
+        by_course = False  # steering the measured course did worse in SITL (see the notes); yaw it is
+        lcfg = law_config(cfg, steer_by_course=by_course)
         lstate = LawState()
         period = 1.0 / cfg.control.rate_hz
         radius = cfg.mission.arrival_radius_m

@@ -43,6 +43,27 @@ def _stop(procs: list[subprocess.Popen]) -> None:
             p.wait(5)
 
 
+def progress_line(cfg: MissionConfig, out: Path) -> str:
+    """Per UAV: lifecycle state, r, T_i, from the last row of its flight log."""
+    import csv
+
+    parts = []
+    for u in cfg.uavs:
+        path = out / f"uav{u.id}.csv"
+        state, r, T = "start", "-", "-"
+        if path.exists():
+            with path.open() as f:
+                rows = list(csv.DictReader(f))
+            if rows:
+                last = rows[-1]
+                state = last["state"] or state
+                ticks = [x for x in rows if x["r_m"]]
+                if ticks:
+                    r, T = f"{float(ticks[-1]['r_m']):.2f}", f"{float(ticks[-1]['T_s']):.2f}"
+        parts.append(f"{u.id}:{state} r={r} T={T}")
+    return " | ".join(parts)
+
+
 def run_sitl(config: str, sets: list[str], out: Path, on_tick=None) -> dict:
     """Fly ``config`` in SITL; return the summary of ``companion sim --json`` with engine 'sitl'."""
     cfg = load(config, sets)
@@ -81,6 +102,7 @@ def run_sitl(config: str, sets: list[str], out: Path, on_tick=None) -> dict:
             )
             flies.append(p)
             names[p.pid] = f"companion fly --uav {u.id}"
+        next_progress = 0.0
         limit = time.monotonic() + cfg.flight.takeoff_timeout_s + cfg.flight.ready_timeout_s + cfg.flight.max_flight_s
         while any(p.poll() is None for p in flies):
             for p in fakes:
@@ -91,8 +113,9 @@ def run_sitl(config: str, sets: list[str], out: Path, on_tick=None) -> dict:
                     raise ReplayError(f"{names[p.pid]} failed (exit {p.returncode}); see {out}/fly*.out")
             if time.monotonic() > limit:
                 raise ReplayError("the flight did not finish in time")
-            if on_tick:
-                on_tick()
+            if on_tick and time.monotonic() >= next_progress:
+                next_progress = time.monotonic() + 1.0
+                on_tick(progress_line(cfg, out))
             time.sleep(0.2)
         bad = [names[p.pid] for p in flies if p.returncode != 0]
         if bad:
@@ -100,6 +123,50 @@ def run_sitl(config: str, sets: list[str], out: Path, on_tick=None) -> dict:
     finally:
         _stop(flies + fakes)
     return summarise(cfg, [out / f"uav{u.id}.csv" for u in cfg.uavs], out)
+
+
+def timing(cfg: MissionConfig, logs: list[Path]) -> dict:
+    """Setpoint-path timing measured in the flight logs (never assumed)."""
+    import csv
+
+    period, pose_age, latency, peer_age = [], [], [], []
+    for path in logs:
+        with path.open() as f:
+            rows = [r for r in csv.DictReader(f) if not r["event"] and r["state"] == "fly"]
+        period += [float(r["tick_period_s"]) for r in rows[1:]]
+        pose_age += [float(r["pose_age_s"]) for r in rows]
+        latency += [float(r["pose_to_setpoint_s"]) for r in rows]
+        for r in rows:
+            peer_age += [float(v) for k, v in r.items() if k.startswith("peer") and v]
+    target = 1.0 / cfg.control.rate_hz
+    err = np.abs(np.array(period) - target)
+
+    def pct(a: list[float], q: float) -> float:
+        return float(np.percentile(a, q)) if a else float("nan")
+
+    return {
+        "rate_hz": float(1.0 / np.median(period)) if period else float("nan"),
+        "tick_error_p99_ms": pct(list(err), 99) * 1e3,
+        "tick_error_median_ms": pct(list(err), 50) * 1e3,
+        "pose_age_median_ms": pct(pose_age, 50) * 1e3,
+        "pose_age_p99_ms": pct(pose_age, 99) * 1e3,
+        "pose_to_setpoint_p99_ms": pct(latency, 99) * 1e3,
+        "peer_age_median_ms": pct(peer_age, 50) * 1e3,
+        "peer_age_p99_ms": pct(peer_age, 99) * 1e3,
+    }
+
+
+def comparison(cfg: MissionConfig) -> list[dict]:
+    """The same mission in the kinematic simulator, robust and paper's law."""
+    from companion.config import with_overrides
+    from sitl.kinematic import run
+
+    out = []
+    for law in ("robust", "paper"):
+        s = run(with_overrides(cfg, control={"law": law}), record=False).summary
+        out.append({k: s[k] for k in ("engine", "law", "arrived", "n", "t_first_s", "ratio", "spread_m", "spread_s",
+                                      "ok")})
+    return out
 
 
 def summarise(cfg: MissionConfig, logs: list[Path], out: Path) -> dict:
@@ -145,6 +212,8 @@ def summarise(cfg: MissionConfig, logs: list[Path], out: Path) -> dict:
             for i, u in enumerate(cfg.uavs)
         ],
     }
+    summary["timing"] = timing(cfg, logs)
+    summary["kinematic"] = comparison(cfg)
     plots = plot_flight_logs([str(p) for p in logs], out, f"{cfg.mission.name} (SITL)")
     summary["plots"] = [str(p) for p in plots]
     (out / "report.md").write_text(report_md(summary))
@@ -164,5 +233,24 @@ def report_md(s: dict) -> str:
     ]
     for u in s["uavs"]:
         lines.append(f"| {u['id']} | {u['T0_s']:.3f} | {u['t_arrive_s']:.3f} | {u['r_at_first_m']:.4f} |")
+
+    def f(v, nd=3):
+        return "-" if v is None else f"{v:.{nd}f}"
+
+    lines += ["", "## The same mission elsewhere", "", "| engine | law | arrived | t* [s] | ratio | spread [s] |",
+              "|---|---|---|---|---|---|",
+              f"| sitl | {s['law']} | {s['arrived']}/{s['n']} | {f(s['t_first_s'])} | {f(s['ratio'], 4)} |"
+              f" {f(s['spread_s'], 4)} |"]
+    for k in s.get("kinematic", []):
+        lines.append(f"| {k['engine']} | {k['law']} | {k['arrived']}/{k['n']} | {f(k['t_first_s'])} |"
+                     f" {f(k['ratio'], 4)} | {f(k['spread_s'], 4)} |")
+    t = s.get("timing")
+    if t:
+        lines += ["", "## Timing (measured in the flight logs)", "",
+                  f"- loop rate {t['rate_hz']:.2f} Hz; tick period error median {t['tick_error_median_ms']:.2f} ms,"
+                  f" p99 {t['tick_error_p99_ms']:.2f} ms (target <= 2 ms)",
+                  f"- pose age median {t['pose_age_median_ms']:.1f} ms, p99 {t['pose_age_p99_ms']:.1f} ms;"
+                  f" pose-to-setpoint p99 {t['pose_to_setpoint_p99_ms']:.1f} ms",
+                  f"- peer value age median {t['peer_age_median_ms']:.1f} ms, p99 {t['peer_age_p99_ms']:.1f} ms"]
     lines += [""] + [f"![{Path(p).stem}]({Path(p).name})" for p in s.get("plots", [])]
     return "\n".join(lines) + "\n"

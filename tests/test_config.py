@@ -18,10 +18,21 @@ CONFIGS = Path(__file__).resolve().parents[1] / "mission_configs"
 BASE = tomllib.loads((CONFIGS / "table1_set1.toml").read_text())
 
 
-@pytest.mark.parametrize("path", sorted(CONFIGS.glob("*.toml")), ids=lambda p: p.stem)
+@pytest.mark.parametrize("path", sorted(CONFIGS.rglob("*.toml")), ids=lambda p: str(p.relative_to(CONFIGS)))
 def test_every_shipped_config_loads(path: Path) -> None:
     cfg = load(path)
     assert cfg.n >= 2 and cfg.mission.name == path.stem
+
+
+def test_sitl_missions_are_the_papers_plus_the_quadrotor_response() -> None:
+    from sitl.make_sitl_missions import SOURCES, ring10, sitl_text
+
+    for name in SOURCES:
+        assert (CONFIGS / "sitl" / f"{name}.toml").read_text() == sitl_text(name)  # regenerated, in sync
+        paper, sitl = load(CONFIGS / f"{name}.toml"), load(CONFIGS / "sitl" / f"{name}.toml")
+        assert paper.uavs == sitl.uavs and sitl.vehicle.yaw_rate_lag_s == 0.2
+    assert (CONFIGS / "ring10.toml").read_text() == ring10()
+    assert load(CONFIGS / "ring10.toml").n == 10
 
 
 def mutate(fn) -> dict:

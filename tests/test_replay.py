@@ -39,7 +39,10 @@ def test_replay_table1_set1_in_sitl(tmp_path: Path) -> None:
     assert s["engine"] == "sitl" and s["arrived"] == 2 and s["ok"]
     assert abs(s["spread_m"]) <= 0.05 and s["ratio"] <= 1.05, s
     report = (tmp_path / "set1" / "report.md").read_text()
-    assert "| 1 |" in report and "trajectories.png" in report
+    assert "| 1 |" in report and "trajectories.png" in report and "p99" in report
+    t = s["timing"]
+    assert 45 < t["rate_hz"] < 55 and t["tick_error_p99_ms"] >= 0 and t["peer_age_p99_ms"] > 0  # measured
+    assert [k["law"] for k in s["kinematic"]] == ["robust", "paper"]
     assert not pgrep(str(cfg))  # every child stopped
 
 

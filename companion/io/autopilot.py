@@ -37,8 +37,16 @@ class Pose:
     x_m: float
     y_m: float
     z_m: float
-    theta_rad: float
+    theta_rad: float  # yaw (ENU heading of the nose)
     received_s: float
+    vx_m_s: float = 0.0  # ENU velocity, when the source has it
+    vy_m_s: float = 0.0
+
+    def course_rad(self, min_speed_m_s: float) -> float:
+        """Direction of travel (the Dubins heading of a multicopter), or the yaw when slow."""
+        if math.hypot(self.vx_m_s, self.vy_m_s) < min_speed_m_s:
+            return self.theta_rad
+        return math.atan2(self.vy_m_s, self.vx_m_s)
 
 
 class Latest:
@@ -100,10 +108,11 @@ class Autopilot:
         p, e = self.pos_ned.get(), self.euler.get()
         if p is None or e is None:
             return None
-        pos = p[0].position
+        pos, vel = p[0].position, p[0].velocity
         x, y, z = ned_to_enu(pos.north_m, pos.east_m, pos.down_m)
+        vx, vy, _ = ned_to_enu(vel.north_m_s, vel.east_m_s, vel.down_m_s)
         theta = yaw_ned_to_enu(math.radians(e[0].yaw_deg))
-        return Pose(x, y, z, theta, min(p[1], e[1]))
+        return Pose(x, y, z, theta, min(p[1], e[1]), vx, vy)
 
     def mode(self) -> FlightMode | None:
         m = self.flight_mode.get()
