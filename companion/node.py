@@ -256,7 +256,7 @@ class Node:
 
     async def _fly(self, start_epoch: float) -> None:
         cfg, u = self.o.cfg, self.uav
-        by_course = False  # steering the measured course did worse in SITL (see the notes); yaw it is
+        by_course = self.mocap is None  # the autopilot gives velocity: steer the course, not the nose
         lcfg = law_config(cfg, steer_by_course=by_course)
         lstate = LawState()
         period = 1.0 / cfg.control.rate_hz
@@ -288,9 +288,10 @@ class Node:
                 raise Abort(f"left the arena at ({pose.x_m:.2f}, {pose.y_m:.2f}, {pose.z_m:.2f})")
             if tick_m > t_limit:
                 raise Abort("no arrival within flight.max_flight_s")
-            obs = Obs(
-                pose.x_m, pose.y_m, pose.theta_rad, u.target_x_m, u.target_y_m, u.speed_m_s, u.max_yaw_rate_rad_s, now
-            )
+            theta = pose.course_rad(0.5 * u.speed_m_s) if by_course else pose.theta_rad
+            age = tick_m - pose.received_s  # carry the pose to now along the measured velocity
+            x_now, y_now = pose.x_m + pose.vx_m_s * age, pose.y_m + pose.vy_m_s * age
+            obs = Obs(x_now, y_now, theta, u.target_x_m, u.target_y_m, u.speed_m_s, u.max_yaw_rate_rad_s, now)
             while self.peers.events:  # peer joins, leaves, withdrawals: into the log
                 self.event(self.peers.events.pop(0)[1])
             nmax = self.peers.neighbour_max(now)
