@@ -8,7 +8,9 @@ Lifecycle, every transition logged with its reason:
 - READY: announce readiness over Zenoh, wait until every UAV of the mission is ready, start at
   the agreed epoch (last ready stamp + ``flight.start_delay_s``); stream hover setpoints and
   switch to offboard before it (bounded retries).
-- FLY: at ``control.rate_hz``: newest pose, the law (the same core function as the simulator),
+- FLY: at ``control.rate_hz``: newest pose carried to now by its age, the heading taken as the
+  measured course (a multicopter moves along its velocity, which lags its nose), the law (the
+  same core function as the simulator),
   setpoint forward = v, right = 0, down = altitude hold, yaw rate from omega (converted in
   ``companion.core.frames``); this UAV's value to its peers.
 - Failsafes: stale pose -> Hold; a watchdog *thread* commands Hold when no setpoint was produced
