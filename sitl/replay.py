@@ -164,8 +164,9 @@ def comparison(cfg: MissionConfig) -> list[dict]:
     out = []
     for law in ("robust", "paper"):
         s = run(with_overrides(cfg, control={"law": law}), record=False).summary
-        out.append({k: s[k] for k in ("engine", "law", "arrived", "n", "t_first_s", "ratio", "spread_m", "spread_s",
-                                      "ok")})
+        out.append(
+            {k: s[k] for k in ("engine", "law", "arrived", "n", "t_first_s", "ratio", "spread_m", "spread_s", "ok")}
+        )
     return out
 
 
@@ -237,20 +238,31 @@ def report_md(s: dict) -> str:
     def f(v, nd=3):
         return "-" if v is None else f"{v:.{nd}f}"
 
-    lines += ["", "## The same mission elsewhere", "", "| engine | law | arrived | t* [s] | ratio | spread [s] |",
-              "|---|---|---|---|---|---|",
-              f"| sitl | {s['law']} | {s['arrived']}/{s['n']} | {f(s['t_first_s'])} | {f(s['ratio'], 4)} |"
-              f" {f(s['spread_s'], 4)} |"]
+    lines += [
+        "",
+        "## The same mission elsewhere",
+        "",
+        "| engine | law | arrived | t* [s] | ratio | spread [s] |",
+        "|---|---|---|---|---|---|",
+        f"| sitl | {s['law']} | {s['arrived']}/{s['n']} | {f(s['t_first_s'])} | {f(s['ratio'], 4)} |"
+        f" {f(s['spread_s'], 4)} |",
+    ]
     for k in s.get("kinematic", []):
-        lines.append(f"| {k['engine']} | {k['law']} | {k['arrived']}/{k['n']} | {f(k['t_first_s'])} |"
-                     f" {f(k['ratio'], 4)} | {f(k['spread_s'], 4)} |")
+        lines.append(
+            f"| {k['engine']} | {k['law']} | {k['arrived']}/{k['n']} | {f(k['t_first_s'])} |"
+            f" {f(k['ratio'], 4)} | {f(k['spread_s'], 4)} |"
+        )
     t = s.get("timing")
     if t:
-        lines += ["", "## Timing (measured in the flight logs)", "",
-                  f"- loop rate {t['rate_hz']:.2f} Hz; tick period error median {t['tick_error_median_ms']:.2f} ms,"
-                  f" p99 {t['tick_error_p99_ms']:.2f} ms (target <= 2 ms)",
-                  f"- pose age median {t['pose_age_median_ms']:.1f} ms, p99 {t['pose_age_p99_ms']:.1f} ms;"
-                  f" pose-to-setpoint p99 {t['pose_to_setpoint_p99_ms']:.1f} ms",
-                  f"- peer value age median {t['peer_age_median_ms']:.1f} ms, p99 {t['peer_age_p99_ms']:.1f} ms"]
+        lines += [
+            "",
+            "## Timing (measured in the flight logs)",
+            "",
+            f"- loop rate {t['rate_hz']:.2f} Hz; tick period error median {t['tick_error_median_ms']:.2f} ms,"
+            f" p99 {t['tick_error_p99_ms']:.2f} ms (target <= 2 ms)",
+            f"- pose age median {t['pose_age_median_ms']:.1f} ms, p99 {t['pose_age_p99_ms']:.1f} ms;"
+            f" pose-to-setpoint p99 {t['pose_to_setpoint_p99_ms']:.1f} ms",
+            f"- peer value age median {t['peer_age_median_ms']:.1f} ms, p99 {t['peer_age_p99_ms']:.1f} ms",
+        ]
     lines += [""] + [f"![{Path(p).stem}]({Path(p).name})" for p in s.get("plots", [])]
     return "\n".join(lines) + "\n"

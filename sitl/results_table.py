@@ -12,20 +12,23 @@ from sitl.kinematic import run
 
 CONFIGS = Path(__file__).resolve().parents[1] / "mission_configs"
 SIX = ["sim1_group1", "sim1_group2", "sim1_group3", "sim1_group4", "table1_set1", "table1_set2"]
+# The flight-like condition of ALGORITHM.md (what an earlier robust prototype was measured in).
+DISTURBED = [
+    "control.rate_hz=50",
+    "comms.delay_s=0.1",
+    "comms.jitter_s=0.02",
+    "comms.loss=0.3",
+    "vehicle.yaw_rate_lag_s=0.2",
+    "vehicle.velocity_lag_s=0.2",
+    "vehicle.pose_noise_m=0.01",
+    "vehicle.heading_noise_rad=0.005",
+    "mission.arrival_radius_m=0.05",
+]
+IDEAL = ["control.rate_hz=0", "sim.dt_s=0.001", "comms.delay_s=0", "comms.loss=0"]
 CONDITIONS = {
-    "ideal (law every 1 ms step, no delay, R = 1 cm)": ["control.rate_hz=0", "sim.dt_s=0.001"],
+    "ideal (law every 1 ms step, no delay, R = 1 cm)": IDEAL,
     "disturbed (50 Hz, 0.1 s delay + 20 ms jitter, 30 % loss, 0.2 s yaw and speed lag, 1 cm / 0.005 rad noise,"
-    " R = 5 cm)": [
-        "control.rate_hz=50",
-        "comms.delay_s=0.1",
-        "comms.jitter_s=0.02",
-        "comms.loss=0.3",
-        "vehicle.yaw_rate_lag_s=0.2",
-        "vehicle.velocity_lag_s=0.2",
-        "vehicle.pose_noise_m=0.01",
-        "vehicle.heading_noise_rad=0.005",
-        "mission.arrival_radius_m=0.05",
-    ],
+    " R = 5 cm)": DISTURBED,
 }
 
 

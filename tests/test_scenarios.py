@@ -8,23 +8,9 @@ import pytest
 
 from companion.config import load
 from sitl.kinematic import run
+from sitl.results_table import DISTURBED, IDEAL, SIX  # the README table's conditions, defined once
 
 CONFIGS = Path(__file__).resolve().parents[1] / "mission_configs"
-SIX = ["sim1_group1", "sim1_group2", "sim1_group3", "sim1_group4", "table1_set1", "table1_set2"]
-
-# The flight-like condition of ALGORITHM.md (what an earlier robust prototype was measured in).
-DISTURBED = [
-    "control.rate_hz=50",
-    "comms.delay_s=0.1",
-    "comms.jitter_s=0.02",
-    "comms.loss=0.3",
-    "vehicle.yaw_rate_lag_s=0.2",
-    "vehicle.velocity_lag_s=0.2",
-    "vehicle.pose_noise_m=0.01",
-    "vehicle.heading_noise_rad=0.005",
-    "mission.arrival_radius_m=0.05",
-]
-IDEAL = ["control.rate_hz=0", "sim.dt_s=0.001", "comms.delay_s=0", "comms.loss=0"]
 
 
 def fly(name: str, sets: list[str]) -> dict:
