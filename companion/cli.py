@@ -125,9 +125,12 @@ def cmd_replay(args: argparse.Namespace) -> int:
             s = run(load(config, args.set or []), record=False).summary
         else:
             try:
-                s = run_sitl(config, args.set or [], out,
-                             on_tick=lambda line: print(f"  {line}", file=sys.stderr if args.json else sys.stdout,
-                                                        flush=True))
+                s = run_sitl(
+                    config,
+                    args.set or [],
+                    out,
+                    on_tick=lambda line: print(f"  {line}", file=sys.stderr if args.json else sys.stdout, flush=True),
+                )
             except ReplayError as exc:
                 print(f"companion replay: {name}: FAILED: {exc}", file=sys.stderr)
                 return 1
@@ -139,8 +142,10 @@ def cmd_replay(args: argparse.Namespace) -> int:
             print(_human(s))
             if args.engine == "sitl":
                 t = s["timing"]
-                print(f"  timing: {t['rate_hz']:.1f} Hz, tick error p99 {t['tick_error_p99_ms']:.2f} ms,"
-                      f" pose age p99 {t['pose_age_p99_ms']:.1f} ms, peer age p99 {t['peer_age_p99_ms']:.0f} ms")
+                print(
+                    f"  timing: {t['rate_hz']:.1f} Hz, tick error p99 {t['tick_error_p99_ms']:.2f} ms,"
+                    f" pose age p99 {t['pose_age_p99_ms']:.1f} ms, peer age p99 {t['peer_age_p99_ms']:.0f} ms"
+                )
                 print(f"  report: {out / 'report.md'}")
     if len(rows) > 1 and not args.json:
         print("\nmission               engine     arrived  ratio   spread_s  ok")

@@ -92,11 +92,3 @@ def edge_max(
     fresh = (now_s - received_s) <= timeout_s
     np.maximum.at(out, receiver[fresh], value[fresh])
     return out
-
-
-def sticky_max(previous: np.ndarray | float, *values: np.ndarray | float) -> np.ndarray | float:
-    """A deadline that only rises: max of its previous value and the new candidates."""
-    out = previous
-    for v in values:
-        out = np.maximum(out, v) if isinstance(out, np.ndarray) or isinstance(v, np.ndarray) else max(out, v)
-    return out

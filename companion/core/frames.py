@@ -42,8 +42,3 @@ def yaw_ned_to_enu(yaw_ned_rad: float) -> float:
 def omega_enu_to_yawspeed_deg_s(omega_enu_rad_s: float) -> float:
     """ENU counter-clockwise yaw rate (rad/s) -> MAVSDK ``yawspeed_deg_s`` (clockwise, deg/s)."""
     return -math.degrees(omega_enu_rad_s)
-
-
-def yawspeed_ned_to_omega_enu(yawspeed_ned_rad_s: float) -> float:
-    """NED clockwise yaw rate (rad/s, as on the MAVLink wire) -> ENU counter-clockwise rad/s."""
-    return -yawspeed_ned_rad_s

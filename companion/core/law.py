@@ -155,7 +155,8 @@ def paper_step(obs: Obs, neighbour_max: Any, state: LawState, cfg: LawConfig) ->
     omega_p = xp.clip(cfg.k_theta * wrap_pi(phi - sigma * p_d, xp), -wbar, wbar)
     use_opt = xp.logical_or(in_region(r, phi, rho), synced)
     omega = xp.where(use_opt, optimal_rate(r, phi, wbar, rho), omega_p)
-    return omega, t_own, replace(state, synced=synced), xp.logical_or(synced, True)
+    every_crossing = xp.logical_or(synced, True)  # the paper counts any crossing (True, shaped like synced)
+    return omega, t_own, replace(state, synced=synced), every_crossing
 
 
 def robust_step(obs: Obs, neighbour_max: Any, state: LawState, cfg: LawConfig) -> tuple[Any, Any, LawState, Any]:
