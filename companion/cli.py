@@ -14,6 +14,8 @@ from pathlib import Path
 from companion.config import ConfigError, MissionConfig, load
 
 DEFAULT_MISSION = "table1_set1.toml"
+FAULT_MISSION = "sitl/ring5.toml"
+REPLAY_MISSION = "sitl/table1_set1.toml"
 
 
 def _fmt(v: object, nd: int = 3) -> str:
@@ -44,14 +46,14 @@ def _human(summary: dict) -> str:
     return "\n".join(lines)
 
 
-def resolve_config(path: str | None) -> str:
-    """A path as given, else the shipped default mission (works from an installed wheel)."""
+def resolve_config(path: str | None, default: str = DEFAULT_MISSION) -> str:
+    """A path as given, else a shipped mission (works from an installed wheel)."""
     if path:
         return path
-    local = Path(__file__).resolve().parent.parent / "mission_configs" / DEFAULT_MISSION
+    local = Path(__file__).resolve().parent.parent / "mission_configs" / default
     if local.exists():
         return str(local)
-    return str(resources.files("companion.missions").joinpath(DEFAULT_MISSION))
+    return str(resources.files("companion.missions").joinpath(default))
 
 
 def cmd_sim(args: argparse.Namespace) -> int:
@@ -93,6 +95,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
 def cmd_fly(args: argparse.Namespace) -> int:
     import asyncio
     import logging
+    import time
 
     from companion.io.zenoh_link import ZenohSettings
     from companion.node import Node, NodeOptions
@@ -104,21 +107,83 @@ def cmd_fly(args: argparse.Namespace) -> int:
     zs = ZenohSettings(
         listen=tuple(args.zenoh_listen),
         connect=tuple(args.zenoh_connect),
-        multicast=not args.no_multicast,
+        multicast=False if args.no_multicast else None,
         config_file=args.zenoh_config,
     )
-    node = Node(NodeOptions(cfg, args.uav, url, zs, args.log, args.pose, args.forward_mocap))
-    rc = asyncio.run(node.run())
+    log_path = args.log.replace("{start}", time.strftime("%Y%m%d-%H%M%S")) if args.log else None
+    opts = NodeOptions(cfg, args.uav, url, zs, log_path, args.pose, args.forward_mocap)
+    if args.fault_stall:
+        at_s, _, for_s = args.fault_stall.partition(":")
+        opts.stall_at_s, opts.stall_for_s = float(at_s), float(for_s or 2.0)
+    node = Node(opts)
+    try:
+        rc = asyncio.run(node.run())
+    except KeyboardInterrupt:
+        node.result, rc = f"stopped by a signal in state {node.state.value}", 130
     print(f"companion fly: uav {args.uav}: {node.result}")
     return rc
 
 
+def cmd_faults(args: argparse.Namespace) -> int:
+    from sitl.faults import catalogue, run_fault, summary_md, to_json
+
+    if len(args.configs) > 1:
+        print("companion replay --faults: one mission at most (default: the shipped sitl/ring5.toml)", file=sys.stderr)
+        return 2
+    config = resolve_config(args.configs[0] if args.configs else None, FAULT_MISSION)
+    known = catalogue(load(config, args.set or []))
+    names = list(known) if args.faults == "all" else args.faults.split(",")
+    unknown = [n for n in names if n not in known]
+    if unknown:
+        print(
+            f"companion replay --faults: unknown {', '.join(unknown)} (choose from all, {', '.join(known)})",
+            file=sys.stderr,
+        )
+        return 2
+    say = sys.stderr if args.json else sys.stdout
+    rows = []
+    for name in names:
+        print(f"fault {name}: {known[name].what}", file=say, flush=True)
+        row = run_fault(
+            name,
+            config,
+            args.set or [],
+            Path(args.out) / name,
+            on_tick=lambda line: print(f"  {line}", file=say, flush=True),
+        )
+        rows.append(row)
+        print(to_json(row) if args.json else f"  -> {'survived' if row['survived'] else 'NOT survived'}", flush=True)
+    table = summary_md(rows)
+    Path(args.out).mkdir(parents=True, exist_ok=True)
+    (Path(args.out) / "faults.md").write_text("# Fault suite\n\n" + table)
+    if not args.json:
+        print("\n" + table + f"\nwritten to {Path(args.out) / 'faults.md'}")
+    return 0 if all(r["survived"] for r in rows) else 1
+
+
 def cmd_replay(args: argparse.Namespace) -> int:
+    import signal
+
+    def interrupted(*_: object) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, interrupted)  # stop the children on SIGTERM too, as on Ctrl-C
+    try:
+        if args.faults:
+            return cmd_faults(args)
+        return _replay(args)
+    except KeyboardInterrupt:
+        print("companion replay: interrupted; every child stopped, logs kept", file=sys.stderr)
+        return 130
+
+
+def _replay(args: argparse.Namespace) -> int:
     from sitl.kinematic import run
     from sitl.replay import ReplayError, run_sitl
 
+    configs = args.configs or [resolve_config(None, REPLAY_MISSION)]
     rows, rc = [], 0
-    for config in args.configs:
+    for config in configs:
         name = Path(config).stem
         out = Path(args.out) / name
         if args.engine == "kinematic":
@@ -170,6 +235,42 @@ def cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_zenoh_config(args: argparse.Namespace) -> int:
+    from companion.io.zenoh_secure import write_team
+
+    cfg = load(resolve_config(args.config), args.set or [])
+    for p in (args.ca, args.cert, args.key):
+        if not Path(p).is_file():
+            print(f"companion zenoh-config: no such file: {p}", file=sys.stderr)
+            return 2
+    files = write_team(cfg, Path(args.out), Path(args.ca), Path(args.cert), Path(args.key), args.listen, args.connect)
+    for f in files:
+        print(f"wrote {f}")
+    return 0
+
+
+def cmd_router(args: argparse.Namespace) -> int:
+    """A Zenoh router from a JSON5 config, for hosts without zenohd (the same router inside)."""
+    import signal
+    import threading
+
+    import zenoh
+
+    zenoh.init_log_from_env_or("warn")
+    try:
+        session = zenoh.open(zenoh.Config.from_file(args.config_file))
+    except zenoh.ZError as exc:
+        print(f"companion router: {exc}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    print(f"companion router: {session.zid()} up ({args.config_file})", flush=True)
+    stop.wait()
+    session.close()
+    return 0
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from companion.bench import run_all
 
@@ -198,11 +299,17 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT")
     f.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT")
     f.add_argument("--no-multicast", action="store_true", help="no multicast scouting (explicit endpoints only)")
-    f.add_argument("--log", help="flight log CSV path")
+    f.add_argument("--log", help="flight log CSV path ({start} becomes the start time, e.g. uav3-{start}.csv)")
+    f.add_argument(
+        "--fault-stall", metavar="AT_S[:FOR_S]", help="fault injection (SITL): block the event loop FOR_S s at AT_S s"
+    )
     f.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE")
     f.set_defaults(func=cmd_fly)
     r = sub.add_parser("replay", help="run missions end to end in SITL (fake PX4s + companion processes)")
-    r.add_argument("configs", nargs="+", help="mission TOML files")
+    r.add_argument("configs", nargs="*", help=f"mission TOML files (default: the shipped {REPLAY_MISSION})")
+    r.add_argument(
+        "--faults", metavar="NAME[,NAME]|all", help=f"run the fault-injection suite (on the shipped {FAULT_MISSION})"
+    )
     r.add_argument("--engine", choices=["sitl", "kinematic"], default="sitl")
     r.add_argument("--out", default="out/replay", help="report directory (one sub-directory per mission)")
     r.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE")
@@ -213,6 +320,19 @@ def build_parser() -> argparse.ArgumentParser:
     pl.add_argument("--out", default="plots", help="output directory")
     pl.add_argument("--title", default="flight")
     pl.set_defaults(func=cmd_plot)
+    zc = sub.add_parser("zenoh-config", help="TLS + user/password + ACL Zenoh configs for a mission's team")
+    zc.add_argument("config", nargs="?", help="mission TOML")
+    zc.add_argument("--ca", required=True, help="CA certificate (PEM) every member trusts")
+    zc.add_argument("--cert", required=True, help="the router's certificate (PEM), signed by the CA")
+    zc.add_argument("--key", required=True, help="the router's private key (PEM)")
+    zc.add_argument("--listen", default="tls/0.0.0.0:7447", help="the router's endpoint")
+    zc.add_argument("--connect", default="tls/localhost:7447", help="where the members reach the router")
+    zc.add_argument("--out", default="zenoh", help="output directory")
+    zc.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE")
+    zc.set_defaults(func=cmd_zenoh_config)
+    ro = sub.add_parser("router", help="run a Zenoh router from a JSON5 config (where zenohd is not installed)")
+    ro.add_argument("config_file", help="e.g. the router.json5 of `companion zenoh-config`")
+    ro.set_defaults(func=cmd_router)
     b = sub.add_parser("bench", help="print speed figures (no pass/fail)")
     b.add_argument("--quick", action="store_true", help="smaller sizes, for a smoke run")
     b.set_defaults(func=cmd_bench)

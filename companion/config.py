@@ -60,6 +60,10 @@ class Comms:
     loss: float = 0.0
     peer_timeout_s: float = 1.0
     max_plausible_s: float = 600.0  # no peer can make the team wait longer than this
+    # Fault shim (SITL and tests only): inbound peer messages delayed, jittered, lost.
+    shim_delay_s: float = 0.0
+    shim_jitter_s: float = 0.0
+    shim_loss: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -88,8 +92,11 @@ class Avoidance:
 class Flight:
     """The per-UAV program (``companion fly``): lifecycle, failsafes, setpoint shaping."""
 
-    pose_timeout_s: float = 0.3  # pose older than this: Hold
-    watchdog_s: float = 0.5  # no fresh setpoint for this long: the watchdog commands Hold
+    pose_timeout_s: float = 0.3  # pose older than this: hover in place, the team waits
+    pose_lost_s: float = 1.5  # hovering without a pose for this long: abort (Hold)
+    link_timeout_s: float = 1.0  # no autopilot telemetry for this long: abort, withdraw
+    max_clock_offset_s: float = 0.05  # a peer clock this far off (chrony): refuse to start
+    watchdog_s: float = 0.4  # no fresh setpoint for this long: the watchdog commands Hold (within 0.5 s)
     start_delay_s: float = 3.0  # the agreed start is this long after the last UAV was ready
     ready_timeout_s: float = 120.0  # abort if the team is not ready by then
     offboard_retries: int = 5  # offboard start attempts before aborting
@@ -285,10 +292,11 @@ def _validate(cfg: MissionConfig) -> None:
         raise ConfigError(f"comms.graph: unknown graph {k.graph!r} (choose from {', '.join(GRAPHS)})")
     if k.graph == "edges" and not k.edges:
         raise ConfigError("comms.edges: graph = 'edges' needs a non-empty edge list")
-    for name in ("delay_s", "jitter_s"):
+    for name in ("delay_s", "jitter_s", "shim_delay_s", "shim_jitter_s"):
         _positive(f"comms.{name}", getattr(k, name), strict=False)
-    if not 0.0 <= k.loss < 1.0:
-        raise ConfigError(f"comms.loss: must be in [0, 1), got {k.loss!r}")
+    for name in ("loss", "shim_loss"):
+        if not 0.0 <= getattr(k, name) < 1.0:
+            raise ConfigError(f"comms.{name}: must be in [0, 1), got {getattr(k, name)!r}")
     _positive("comms.peer_timeout_s", k.peer_timeout_s)
     _positive("comms.max_plausible_s", k.max_plausible_s)
     for name in ("yaw_rate_lag_s", "velocity_lag_s", "pose_noise_m", "heading_noise_rad"):
@@ -301,6 +309,9 @@ def _validate(cfg: MissionConfig) -> None:
     f = cfg.flight
     for name in (
         "pose_timeout_s",
+        "pose_lost_s",
+        "link_timeout_s",
+        "max_clock_offset_s",
         "watchdog_s",
         "ready_timeout_s",
         "altitude_gain",
@@ -310,6 +321,8 @@ def _validate(cfg: MissionConfig) -> None:
     ):
         _positive(f"flight.{name}", getattr(f, name))
     _positive("flight.start_delay_s", f.start_delay_s, strict=False)
+    if f.pose_lost_s < f.pose_timeout_s:
+        raise ConfigError("flight.pose_lost_s: must be >= flight.pose_timeout_s")
     if f.offboard_retries < 1:
         raise ConfigError(f"flight.offboard_retries: must be >= 1, got {f.offboard_retries}")
     if not 1024 <= f.zenoh_port_base <= 65000:

@@ -32,7 +32,7 @@ from enum import StrEnum
 from mavsdk.asyncio.plugins.telemetry import FlightMode
 
 from companion.config import MissionConfig, law_config
-from companion.core.law import LawState, Obs, step
+from companion.core.law import LawState, Obs, hold_value, step
 from companion.io.autopilot import Autopilot, Pose
 from companion.io.flightlog import FlightLog
 from companion.io.peers import PeerLink
@@ -86,7 +86,7 @@ class Watchdog(threading.Thread):
         self.stop_event = threading.Event()
 
     def run(self) -> None:
-        while not self.stop_event.wait(0.05):
+        while not self.stop_event.wait(0.02):
             last = self.node.last_setpoint_m
             if self.armed and not self.fired and time.monotonic() - last > self.timeout_s:
                 self.fired = True
@@ -104,14 +104,18 @@ class Node:
         self.ap = Autopilot()
         team = [u.id for u in cfg.uavs]
         neighbours = [cfg.uavs[j].id for j in cfg.neighbours(self.idx)]
+        edges = [(u.id, cfg.uavs[j].id) for i, u in enumerate(cfg.uavs) for j in cfg.neighbours(i)]
+        k = cfg.comms
         self.peers = PeerLink(
             cfg.mission.name,
             opts.uav_id,
             team,
             neighbours,
             opts.zenoh,
-            cfg.comms.peer_timeout_s,
-            cfg.comms.max_plausible_s,
+            k.peer_timeout_s,
+            k.max_plausible_s,
+            edges,
+            (k.shim_delay_s, k.shim_jitter_s, k.shim_loss),
         )
         self.state = State.CONNECT
         target = (self.uav.target_x_m, self.uav.target_y_m, self.uav.speed_m_s, self.uav.max_yaw_rate_rad_s)
@@ -123,6 +127,7 @@ class Node:
         self.offboard_ack_m: float | None = None  # when the autopilot accepted offboard
         self.offboard_seen = False  # telemetry (1 Hz heartbeat) has shown OFFBOARD since
         self.mocap = None
+        self.stop_signal: str | None = None
 
     # ---- bookkeeping ----------------------------------------------------------------------
 
@@ -139,6 +144,14 @@ class Node:
     # ---- lifecycle ------------------------------------------------------------------------
 
     async def run(self) -> int:
+        import signal
+
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):  # systemctl stop, Ctrl-C: Hold, withdraw, log
+            try:
+                loop.add_signal_handler(sig, self._on_signal, sig.name)
+            except (RuntimeError, ValueError):  # not the main thread (tests run nodes in-process)
+                pass
         try:
             await self.peers.open()
             await self.ap.connect(self.o.connect_url)
@@ -166,6 +179,7 @@ class Node:
             return 1
         finally:
             self.watchdog.stop_event.set()
+            self.event(f"rejected messages: {self.rejected_counts()}")
             self.goto(State.DONE, self.result)
             if self.flog:
                 self.flog.close()
@@ -174,7 +188,33 @@ class Node:
             self.peers.close()
             self.ap.close()
 
+    def _on_signal(self, name: str) -> None:
+        self.stop_signal = name
+        if self.state not in (State.READY, State.FLY):  # no tick to notice it: stop now
+            raise KeyboardInterrupt
+
+    def rejected_counts(self) -> dict[str, int]:
+        """Every message this node refused, by source and reason (the fault summary reads it)."""
+        out = {f"peer.{k}": v for k, v in self.peers.rejected.items()}
+        if self.mocap is not None:
+            out.update({f"mocap.{k}": v for k, v in self.mocap.rejected.items()})
+        out.update({f"shim.{k}": v for k, v in self.peers.shimmed.items()})
+        return dict(sorted(out.items()))
+
+    def _check_link(self) -> None:
+        """Every tick of READY and FLY: a stop was asked for (signal), or the autopilot went quiet."""
+        if self.stop_signal:
+            raise Abort(f"stopped by {self.stop_signal}")
+        age = self.ap.link_age_s()
+        if age > self.o.cfg.flight.link_timeout_s:
+            raise Abort(f"autopilot link lost (no telemetry for {age:.2f} s): withdrawing")
+
     async def _preflight(self) -> None:
+        await asyncio.sleep(0.5)  # a first round of telemetry
+        if self.ap.is_armed():
+            # A companion restarted (crash, service restart) while its UAV flies must never take
+            # it over again: the pilot or PX4's own failsafe has it.
+            raise Abort("the vehicle is already armed: a (re)started companion never takes over", hold=False)
         t_end = time.monotonic() + 20.0
         while time.monotonic() < t_end:
             h = await self.ap.telemetry.health()
@@ -218,9 +258,17 @@ class Node:
         next_try = 0.0
         while True:
             self.peers.publish(my_ready, cfg.control.law, "ready")
+            self._check_link()
             if start_epoch is None and team <= set(self.peers.ready):
                 start_epoch = max(self.peers.ready[i] for i in team) + cfg.flight.start_delay_s
                 self.event(f"team ready: start at epoch {start_epoch:.3f}")
+                off = self.peers.clock_offsets(cfg.flight.max_clock_offset_s)
+                if off:
+                    worst = ", ".join(f"UAV {u}: {a:+.3f} s" for u, a in sorted(off.items()))
+                    raise Abort(
+                        f"clock offset beyond flight.max_clock_offset_s = {cfg.flight.max_clock_offset_s} s"
+                        f" ({worst}; receive - send time): synchronise the clocks (chrony)"
+                    )
             if start_epoch is not None:
                 await self._hover_setpoint()
                 streamed_since = streamed_since or time.monotonic()
@@ -258,7 +306,7 @@ class Node:
 
     async def _fly(self, start_epoch: float) -> None:
         cfg, u = self.o.cfg, self.uav
-        by_course = self.mocap is None  # the autopilot gives velocity: steer the course, not the nose
+        by_course = True  # steer the course (velocity direction), not the nose: a multicopter's lags it
         lcfg = law_config(cfg, steer_by_course=by_course)
         lstate = LawState()
         period = 1.0 / cfg.control.rate_hz
@@ -266,32 +314,51 @@ class Node:
         next_tick = time.monotonic()
         t_limit = time.monotonic() + cfg.flight.max_flight_s
         last_tick = None
+        held_since: float | None = None  # hovering in place while the pose is stale
+        inside = False  # within the arrival radius at the last tick
         while True:
             tick_m = time.monotonic()
             now = time.time()
             if self.watchdog.fired:
                 raise Abort("watchdog fired: the control loop stalled, Hold was commanded")
+            self._check_link()
+            mode = self._check_mode(tick_m)
             pose = self.pose()
-            if pose is None or tick_m - pose.received_s > cfg.flight.pose_timeout_s:
-                age = math.inf if pose is None else tick_m - pose.received_s
-                raise Abort(f"pose lost (age {age:.2f} s)")
-            mode = self.ap.mode()
-            if mode == FlightMode.OFFBOARD:
-                self.offboard_seen = True
-            elif not self.offboard_seen and tick_m - self.offboard_ack_m > 3.0:
-                raise Abort("offboard accepted but never reported by the autopilot")
-            elif self.offboard_seen:
-                self.watchdog.armed = False
-                self.peers.publish(0.0, cfg.control.law, "withdrawn")
-                raise Abort(
-                    f"mode changed to {getattr(mode, 'name', mode)} (pilot takeover): stop commanding", hold=False
+            if pose is None:
+                raise Abort("pose lost (no pose at all)")
+            age = tick_m - pose.received_s
+            if age > cfg.flight.pose_timeout_s:
+                held_since = held_since or tick_m
+                if tick_m - held_since > cfg.flight.pose_lost_s:
+                    raise Abort(f"pose lost (age {age:.2f} s)")
+                if held_since == tick_m:
+                    self.event(f"pose stale (age {age:.2f} s): hovering in place, the team waits")
+                obs = Obs(
+                    pose.x_m,
+                    pose.y_m,
+                    pose.theta_rad,
+                    u.target_x_m,
+                    u.target_y_m,
+                    u.speed_m_s,
+                    u.max_yaw_rate_rad_s,
+                    now,
                 )
+                value, lstate = hold_value(obs, lstate, lcfg, lcfg.yaw_lag_s + period)
+                await self.ap.send_setpoint(0.0, 0.0, 0.0)
+                self.last_setpoint_m = time.monotonic()
+                self.peers.publish(float(value), cfg.control.law, "fly")
+                next_tick += period
+                await asyncio.sleep(max(0.0, next_tick - time.monotonic()))
+                continue
+            if held_since is not None:
+                self.event(f"pose back after {tick_m - held_since:.2f} s: resuming")
+                held_since = None
             if cfg.arena.enabled and not self._in_arena(pose):
                 raise Abort(f"left the arena at ({pose.x_m:.2f}, {pose.y_m:.2f}, {pose.z_m:.2f})")
             if tick_m > t_limit:
                 raise Abort("no arrival within flight.max_flight_s")
             theta = pose.course_rad(0.5 * u.speed_m_s) if by_course else pose.theta_rad
-            age = tick_m - pose.received_s  # carry the pose to now along the measured velocity
+            # carry the pose to now along the measured velocity (age from above)
             x_now, y_now = pose.x_m + pose.vx_m_s * age, pose.y_m + pose.vy_m_s * age
             obs = Obs(x_now, y_now, theta, u.target_x_m, u.target_y_m, u.speed_m_s, u.max_yaw_rate_rad_s, now)
             while self.peers.events:  # peer joins, leaves, withdrawals: into the log
@@ -330,8 +397,24 @@ class Node:
             if r <= radius and counts:
                 self.goto(State.ARRIVED, f"within {r:.3f} m of the target at epoch {now:.3f}")
                 return
+            if r <= radius and not inside:  # early: the law flies through and comes back
+                self.event(f"fly-through: within {r:.3f} m but not due yet")
+            inside = r <= radius
             next_tick += period
             await asyncio.sleep(max(0.0, next_tick - time.monotonic()))
+
+    def _check_mode(self, tick_m: float) -> FlightMode | None:
+        """Offboard as expected, or a pilot took over: then stop commanding at once, never fight."""
+        mode = self.ap.mode()
+        if mode == FlightMode.OFFBOARD:
+            self.offboard_seen = True
+        elif not self.offboard_seen and tick_m - self.offboard_ack_m > 3.0:
+            raise Abort("offboard accepted but never reported by the autopilot")
+        elif self.offboard_seen:
+            self.watchdog.armed = False
+            self.peers.publish(0.0, self.o.cfg.control.law, "withdrawn")
+            raise Abort(f"mode changed to {getattr(mode, 'name', mode)} (pilot takeover): stop commanding", hold=False)
+        return mode
 
     def pose(self) -> Pose | None:
         """Newest pose from the configured source (never a queued one)."""

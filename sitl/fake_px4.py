@@ -20,7 +20,8 @@ a ground-station link from 18570+I to 14550. What it reproduces (PLATFORM.md):
   position is valid only while they arrive, as with EKF2 fed by mocap.
 
 Fault knobs (:class:`Faults`) drop or delay traffic, refuse offboard, stop heartbeats, cut the
-link, and inject a mode change as if a pilot took over.
+link, and inject a mode change as if a pilot took over. A fake running as a process takes them
+at run time over ``--control-port`` (see :mod:`sitl.fake_control`).
 
     python -m sitl.fake_px4 --instance 0 --config mission_configs/table1_set1.toml
 """
@@ -685,8 +686,10 @@ def config_for_instance(instance: int, mission_path: str | None, sets: list[str]
     return FakeConfig(instance=instance, start_enu=start, vehicle=params, **kw)
 
 
-async def _serve(cfg: FakeConfig, mocap: dict | None = None) -> None:
-    fake = FakePX4(cfg)
+async def _serve(
+    cfg: FakeConfig, mocap: dict | None = None, control_port: int = 0, faults: Faults | None = None
+) -> None:
+    fake = FakePX4(cfg, faults)
     await fake.start()
     publisher = session = None
     if mocap is not None:
@@ -696,12 +699,19 @@ async def _serve(cfg: FakeConfig, mocap: dict | None = None) -> None:
         session = open_session(mocap["zenoh"])
         publisher = MocapPublisher(fake, session, mocap["mission"], mocap["uav_id"], MocapSettings(**mocap["settings"]))
         publisher.start()
+    control = None
+    if control_port:
+        from sitl import fake_control
+
+        control = await fake_control.serve(fake, control_port, publisher)
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, stop.set)
     print(f"fake_px4: instance {cfg.instance} sysid {cfg.sysid} sending to udp {cfg.host}:{fake.remote[1]}", flush=True)
     await stop.wait()
+    if control is not None:
+        control.close()
     if publisher is not None:
         await publisher.stop()
         session.close()
@@ -722,6 +732,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT", help="e.g. tcp/127.0.0.1:7447")
     p.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT")
     p.add_argument("--no-multicast", action="store_true", help="disable Zenoh multicast scouting")
+    p.add_argument("--control-port", type=int, default=0, help="fault knobs over UDP 127.0.0.1:PORT (0: off)")
+    p.add_argument("--refuse-offboard", action="store_true", help="fault: deny every switch to offboard")
     a = p.parse_args(argv)
     cfg = config_for_instance(a.instance, a.config, a.set, port_base=a.port_base, vision=a.vision)
     mocap = None
@@ -743,7 +755,7 @@ def main(argv: list[str] | None = None) -> None:
                 "dropout": a.mocap_dropout,
             },
         }
-    asyncio.run(_serve(cfg, mocap))
+    asyncio.run(_serve(cfg, mocap, a.control_port, Faults(refuse_offboard=a.refuse_offboard)))
 
 
 if __name__ == "__main__":

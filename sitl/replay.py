@@ -10,7 +10,10 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import threading
 import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -20,9 +23,44 @@ from companion.core.dubins import heading_to_target, path_length
 from companion.core.metrics import lower_bound, spread
 from companion.io.plots import plot_flight_logs, read_flight_log
 
+CONTROL_PORT_BASE = 14620  # fake instance i takes fault commands on UDP 127.0.0.1:14620+i
+
 
 class ReplayError(RuntimeError):
     """A child died or the run could not complete; the message names the child."""
+
+
+@dataclass(frozen=True)
+class Action:
+    """Something the fault runner does ``at_s`` seconds into the flight (first FLY row)."""
+
+    at_s: float
+    kind: str  # "kill" (the companion of UAV index ``index``), "fake" (a control command), "call"
+    index: int = 0
+    command: dict = field(default_factory=dict)
+    call: Callable[[], None] | None = None  # kind "call": run on a thread of its own
+
+
+@dataclass(frozen=True)
+class Plan:
+    """Extra arguments per UAV index, timed actions, and which UAVs may leave the mission."""
+
+    fake_args: dict[int, tuple[str, ...]] = field(default_factory=dict)
+    fly_args: dict[int, tuple[str, ...]] = field(default_factory=dict)
+    actions: tuple[Action, ...] = ()
+    may_leave: frozenset[int] = frozenset()  # indices whose companion may end without arriving
+
+
+def control_port(index: int) -> int:
+    return CONTROL_PORT_BASE + index
+
+
+def _started(cfg: MissionConfig, out: Path) -> bool:
+    for u in cfg.uavs:
+        path = out / f"uav{u.id}.csv"
+        if path.exists() and "-> fly" in path.read_text():
+            return True
+    return False
 
 
 def _spawn(args: list[str], log: Path) -> subprocess.Popen:
@@ -64,18 +102,36 @@ def progress_line(cfg: MissionConfig, out: Path) -> str:
     return " | ".join(parts)
 
 
-def run_sitl(config: str, sets: list[str], out: Path, on_tick=None) -> dict:
-    """Fly ``config`` in SITL; return the summary of ``companion sim --json`` with engine 'sitl'."""
+def run_sitl(config: str, sets: list[str], out: Path, on_tick=None, plan: Plan | None = None) -> dict:
+    """Fly ``config`` in SITL; return the summary of ``companion sim --json`` with engine 'sitl'.
+
+    With a fault ``plan`` the UAVs in ``plan.may_leave`` may end without arriving (the summary
+    is then over the others, and ``left`` lists them with their exit status).
+    """
     cfg = load(config, sets)
+    plan = plan or Plan()
     out.mkdir(parents=True, exist_ok=True)
     n = cfg.n
     base = cfg.flight.zenoh_port_base
     set_args = [a for s in sets for a in ("--set", s)]
     fakes, flies, names = [], [], {}
+    threads: list[threading.Thread] = []
     try:
         for i in range(n):
             p = _spawn(
-                ["-m", "sitl.fake_px4", "--instance", str(i), "--config", config, *set_args], out / f"fake{i}.out"
+                [
+                    "-m",
+                    "sitl.fake_px4",
+                    "--instance",
+                    str(i),
+                    "--config",
+                    config,
+                    "--control-port",
+                    str(control_port(i)),
+                    *set_args,
+                    *plan.fake_args.get(i, ()),
+                ],
+                out / f"fake{i}.out",
             )
             fakes.append(p)
             names[p.pid] = f"fake_px4 instance {i}"
@@ -97,6 +153,7 @@ def run_sitl(config: str, sets: list[str], out: Path, on_tick=None) -> dict:
                     "--log",
                     str(out / f"uav{u.id}.csv"),
                     *set_args,
+                    *plan.fly_args.get(i, ()),
                 ],
                 out / f"fly{u.id}.out",
             )
@@ -104,25 +161,61 @@ def run_sitl(config: str, sets: list[str], out: Path, on_tick=None) -> dict:
             names[p.pid] = f"companion fly --uav {u.id}"
         next_progress = 0.0
         limit = time.monotonic() + cfg.flight.takeoff_timeout_s + cfg.flight.ready_timeout_s + cfg.flight.max_flight_s
+        pending = sorted(plan.actions, key=lambda a: a.at_s)
+        t_fly: float | None = None
         while any(p.poll() is None for p in flies):
             for p in fakes:
                 if p.poll() is not None:
                     raise ReplayError(f"{names[p.pid]} died (exit {p.returncode}); see {out}/fake*.out")
-            for p in flies:
-                if p.poll() not in (None, 0):
+            for i, p in enumerate(flies):
+                if p.poll() not in (None, 0) and i not in plan.may_leave:
                     raise ReplayError(f"{names[p.pid]} failed (exit {p.returncode}); see {out}/fly*.out")
+            if pending and t_fly is None and _started(cfg, out):
+                t_fly = time.monotonic()
+            while pending and t_fly is not None and time.monotonic() - t_fly >= pending[0].at_s:
+                threads += _act(pending.pop(0), flies, on_tick)
             if time.monotonic() > limit:
                 raise ReplayError("the flight did not finish in time")
             if on_tick and time.monotonic() >= next_progress:
                 next_progress = time.monotonic() + 1.0
                 on_tick(progress_line(cfg, out))
             time.sleep(0.2)
-        bad = [names[p.pid] for p in flies if p.returncode != 0]
+        bad = [names[p.pid] for i, p in enumerate(flies) if p.returncode != 0 and i not in plan.may_leave]
         if bad:
             raise ReplayError(f"{', '.join(bad)} did not arrive; see {out}")
+        if pending:
+            raise ReplayError(f"the flight ended before the fault at {pending[0].at_s} s was injected")
     finally:
+        for t in threads:
+            t.join(10)
         _stop(flies + fakes)
-    return summarise(cfg, [out / f"uav{u.id}.csv" for u in cfg.uavs], out)
+    arrived = [i for i, p in enumerate(flies) if p.returncode == 0]
+    if not arrived:
+        raise ReplayError(f"no UAV arrived; see {out}")
+    s = summarise(cfg, [out / f"uav{cfg.uavs[i].id}.csv" for i in arrived], out, [cfg.uavs[i] for i in arrived])
+    s["left"] = {cfg.uavs[i].id: flies[i].returncode for i in range(n) if i not in arrived}
+    return s
+
+
+def _act(a: Action, flies: list[subprocess.Popen], say) -> list[threading.Thread]:
+    """Carry out one fault action now; a "call" runs on its own thread (returned, to join)."""
+    from sitl import fake_control
+
+    if say:
+        say(f"fault at {a.at_s:.1f} s: {a.kind} {a.index} {a.command or ''}".rstrip())
+    if a.kind == "kill":
+        flies[a.index].kill()
+    elif a.kind == "fake":
+        reply = fake_control.send(control_port(a.index), a.command)
+        if not reply.get("ok"):
+            raise ReplayError(f"fake_px4 instance {a.index} refused {a.command}: {reply.get('error')}")
+    elif a.kind == "call" and a.call is not None:
+        t = threading.Thread(target=a.call, daemon=True, name="fault-call")
+        t.start()
+        return [t]
+    else:
+        raise ReplayError(f"unknown fault action {a.kind!r}")
+    return []
 
 
 def timing(cfg: MissionConfig, logs: list[Path]) -> dict:
@@ -170,28 +263,30 @@ def comparison(cfg: MissionConfig) -> list[dict]:
     return out
 
 
-def summarise(cfg: MissionConfig, logs: list[Path], out: Path) -> dict:
-    """The same metrics as the kinematic simulator, from the flight logs (true = logged pose)."""
+def summarise(cfg: MissionConfig, logs: list[Path], out: Path, uavs: list | None = None) -> dict:
+    """The same metrics as the kinematic simulator, from the flight logs (true = logged pose).
+
+    ``uavs`` (default: all of the mission) are the UAVs whose ``logs`` these are.
+    """
     data = [read_flight_log(p) for p in logs]
+    team = list(uavs) if uavs is not None else list(cfg.uavs)
     t0 = min(d["t_s"][0] for d in data)
     t_arr = np.array([d["t_s"][-1] for d in data])
-    first = int(np.argmin(t_arr))
-    t_star = float(t_arr[first])
+    t_star = float(t_arr.min())
     dist = np.array([float(np.interp(t_star, d["t_s"], d["r_m"])) for d in data])
-    v = np.array([u.speed_m_s for u in cfg.uavs])
-    rho = np.array([u.rho_m for u in cfg.uavs])
-    x = np.array([u.x_m for u in cfg.uavs])
-    y = np.array([u.y_m for u in cfg.uavs])
+    every = cfg.uavs
+    v = np.array([u.speed_m_s for u in every])
+    rho = np.array([u.rho_m for u in every])
     r0, phi0 = heading_to_target(
-        x,
-        y,
-        np.array([u.theta_rad for u in cfg.uavs]),
-        np.array([u.target_x_m for u in cfg.uavs]),
-        np.array([u.target_y_m for u in cfg.uavs]),
+        np.array([u.x_m for u in every]),
+        np.array([u.y_m for u in every]),
+        np.array([u.theta_rad for u in every]),
+        np.array([u.target_x_m for u in every]),
+        np.array([u.target_y_m for u in every]),
     )
-    t0_each = path_length(r0, phi0, rho) / v
+    t0_each = dict(zip([u.id for u in every], path_length(r0, phi0, rho) / v, strict=True))
     max_t0, lb = lower_bound(r0, phi0, v, rho)
-    s_m, s_s = spread(dist, v, cfg.mission.arrival_radius_m)
+    s_m, s_s = spread(dist, np.array([u.speed_m_s for u in team]), cfg.mission.arrival_radius_m)
     arrived = len(data)
     summary = {
         "mission": cfg.mission.name,
@@ -199,7 +294,7 @@ def summarise(cfg: MissionConfig, logs: list[Path], out: Path) -> dict:
         "engine": "sitl",
         "n": cfg.n,
         "arrived": arrived,
-        "fly_throughs": 0,
+        "fly_throughs": sum(p.read_text().count("fly-through") for p in logs),
         "t_first_s": t_star - t0,
         "t_last_s": float(t_arr.max()) - t0,
         "max_T0_s": max_t0,
@@ -207,10 +302,15 @@ def summarise(cfg: MissionConfig, logs: list[Path], out: Path) -> dict:
         "ratio": (t_star - t0) / lb,
         "spread_m": s_m,
         "spread_s": s_s,
-        "ok": bool(arrived == cfg.n and s_s <= cfg.mission.spread_tolerance_s),
+        "ok": bool(arrived == len(team) and s_s <= cfg.mission.spread_tolerance_s),
         "uavs": [
-            {"id": u.id, "T0_s": float(t0_each[i]), "t_arrive_s": float(t_arr[i] - t0), "r_at_first_m": float(dist[i])}
-            for i, u in enumerate(cfg.uavs)
+            {
+                "id": u.id,
+                "T0_s": float(t0_each[u.id]),
+                "t_arrive_s": float(t_arr[i] - t0),
+                "r_at_first_m": float(dist[i]),
+            }
+            for i, u in enumerate(team)
         ],
     }
     summary["timing"] = timing(cfg, logs)

@@ -25,7 +25,7 @@ def test_every_shipped_config_loads(path: Path) -> None:
 
 
 def test_sitl_missions_are_the_papers_plus_the_quadrotor_response() -> None:
-    from sitl.make_sitl_missions import SOURCES, ring10, sitl_text
+    from sitl.make_sitl_missions import SOURCES, ring5, ring10, sitl_text
 
     for name in SOURCES:
         assert (CONFIGS / "sitl" / f"{name}.toml").read_text() == sitl_text(name)  # regenerated, in sync
@@ -33,6 +33,7 @@ def test_sitl_missions_are_the_papers_plus_the_quadrotor_response() -> None:
         assert paper.uavs == sitl.uavs and sitl.vehicle.yaw_rate_lag_s == 0.2
     assert (CONFIGS / "ring10.toml").read_text() == ring10()
     assert load(CONFIGS / "ring10.toml").n == 10
+    assert (CONFIGS / "sitl" / "ring5.toml").read_text() == ring5()
 
 
 def mutate(fn) -> dict:
@@ -127,3 +128,24 @@ def test_random_configs_load_or_fail_with_one_line(edits, uav_edits) -> None:
         assert head.split(".")[0].split("[")[0] in {*SECTIONS, "uav", "config"}
     else:
         assert cfg.n == 2 and all(math.isfinite(u.speed_m_s) and u.speed_m_s > 0 for u in cfg.uavs)
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.text(max_size=200), st.integers(0, 400))
+def test_fuzzed_toml_files_exit_2_with_one_line(tmp_path_factory, junk: str, cut: int) -> None:
+    """Garbage or truncated mission files through the real CLI: exit 2, one line naming the field."""
+    import contextlib
+    import io
+
+    from companion.cli import main
+
+    text = (CONFIGS / "table1_set1.toml").read_text()
+    p = tmp_path_factory.mktemp("fuzz") / "m.toml"
+    p.write_text(text[: cut * 4] + junk)
+    err = io.StringIO()
+    with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+        rc = main(["sim", str(p), "--set", "sim.t_max_s=1"])
+    assert rc in (0, 1, 2)
+    if rc == 2:
+        lines = err.getvalue().strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("companion: config error: "), lines

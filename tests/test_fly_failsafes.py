@@ -119,7 +119,7 @@ def test_watchdog_holds_a_stalled_loop_within_half_a_second(tmp_path: Path) -> N
     assert rc == 1 and "watchdog" in node.result
     t_hold = [t for t, m, why in fake.mode_log if m == "AUTO.LOITER" and why == "command"][-1]
     last_sp = max(t for t in fake.setpoint_times if t < t_hold)
-    assert t_hold - last_sp <= 0.5 + 0.1  # watchdog_s = 0.5, checked every 50 ms
+    assert t_hold - last_sp <= 0.5  # watchdog_s = 0.4, checked every 20 ms
     assert fake.mode == px4.HOLD
     ev = events(tmp_path / "uav1.csv")
     assert any(e.startswith("watchdog: no setpoint") for e in ev)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
 import time
@@ -92,3 +93,43 @@ def test_sitl_paper_scenarios_arrive_together(tmp_path: Path) -> None:
     # Table I set 2: |r1 - r2| was 0.02-0.06 m and the ratio 1.044 here (issue 5 asks <= 0.05 and <= 1.05;
     # open, see the notes). Asserted with the margin a 2-core machine running 4 processes needs.
     assert abs(results["table1_set2"]["spread_m"]) <= 0.10 and results["table1_set2"]["ratio"] <= 1.10
+
+
+def test_ctrl_c_stops_every_child_and_keeps_the_logs(tmp_path: Path) -> None:
+    cfg = tmp_path / "sigint.toml"
+    cfg.write_text((ROOT / "mission_configs" / "sitl" / "table1_set1.toml").read_text())
+    p = subprocess.Popen(
+        [sys.executable, "-m", "companion.cli", "replay", str(cfg), "--out", str(tmp_path)],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    log = tmp_path / "sigint" / "uav1.csv"
+    end = time.monotonic() + 60
+    while time.monotonic() < end and not (log.exists() and "-> fly" in log.read_text()):
+        time.sleep(0.3)
+    assert log.exists() and "-> fly" in log.read_text(), "the flight never started"
+    assert pgrep(str(cfg))  # children running
+    p.send_signal(signal.SIGINT)  # what Ctrl-C sends to the foreground process
+    _, err = p.communicate(timeout=30)
+    assert p.returncode == 130 and "interrupted" in err
+    time.sleep(0.5)
+    assert not pgrep(str(cfg))  # no orphans
+    assert "-> fly" in log.read_text()  # logs kept
+
+
+def test_ring10_ten_fakes_and_ten_companions(tmp_path: Path) -> None:
+    cfg = tmp_path / "ring10.toml"
+    cfg.write_text((ROOT / "mission_configs" / "ring10.toml").read_text())
+    p = subprocess.run(
+        [sys.executable, "-m", "companion.cli", "replay", str(cfg), "--json", "--out", str(tmp_path)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=400,
+    )
+    assert p.returncode == 0, p.stderr[-3000:]
+    s = json.loads(p.stdout.strip().splitlines()[-1])
+    assert s["arrived"] == 10 and s["spread_s"] <= 0.10, s
+    assert 45 < s["timing"]["rate_hz"] < 55  # 20 processes on 2 cores still hold 50 Hz

@@ -264,6 +264,27 @@ def robust_step(obs: Obs, neighbour_max: Any, state: LawState, cfg: LawConfig) -
     return omega, deadline, new, counts
 
 
+def hold_value(obs: Obs, state: LawState, cfg: LawConfig, resume_s: float) -> tuple[Any, LawState]:
+    """What a UAV that hovers in place (its pose is stale) tells its team, and its new state.
+
+    Its T stops falling. Robust law: its earliest arrival is ``now + resume_s + T`` and only grows
+    while it waits, so the team deadline rises with it and the others wait through the
+    consensus; the pose filter restarts on resume (the vehicle did not move as commanded).
+    Paper's law: T_i itself, which the max makes the team's.
+    """
+    xp = namespace(obs.x_m, state.deadline_s)
+    r, phi = heading_to_target(obs.x_m, obs.y_m, obs.theta_rad, obs.xt_m, obs.yt_m)
+    t_own = virtual_time(r, phi, obs.speed_m_s, obs.wbar_rad_s)
+    nan = float("nan")
+    if cfg.law == "paper":
+        return t_own, state
+    deadline = xp.maximum(state.deadline_s, obs.now_s + resume_s + t_own)
+    new = replace(
+        state, deadline_s=deadline, locked=False, omega_act=0.0, omega_cmd=0.0, est_x=nan, est_y=nan, est_th=nan
+    )
+    return deadline, new
+
+
 LAWS = {"paper": paper_step, "robust": robust_step}
 
 

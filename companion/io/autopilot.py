@@ -114,6 +114,11 @@ class Autopilot:
         theta = yaw_ned_to_enu(math.radians(e[0].yaw_deg))
         return Pose(x, y, z, theta, min(p[1], e[1]), vx, vy)
 
+    def link_age_s(self) -> float:
+        """Seconds since the newest telemetry of any kind (inf before the first)."""
+        stamps = [x.get() for x in (self.pos_ned, self.euler, self.flight_mode, self.armed, self.landed)]
+        return min((time.monotonic() - s[1] for s in stamps if s is not None), default=math.inf)
+
     def mode(self) -> FlightMode | None:
         m = self.flight_mode.get()
         return None if m is None else m[0]

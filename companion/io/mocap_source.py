@@ -1,7 +1,8 @@
 """Pose from motion capture over Zenoh (the layout ``sitl.mocap`` publishes, see ``companion.protocol``).
 
 Keeps the newest sample only; its age counts from the measurement stamp (wall clock,
-synchronised), not from its arrival, so mocap latency is part of the pose age. Optionally
+synchronised), not from its arrival, so mocap latency is part of the pose age. The velocity
+(for course steering) is the smoothed difference of successive samples' stamps. Optionally
 forwards each pose to PX4 as VISION_POSITION_ESTIMATE (MAVSDK mocap plugin) at most
 ``forward_hz`` times a second, as EKF2 wants for flight on mocap.
 """
@@ -25,6 +26,8 @@ class MocapSource:
         self.uav_id = uav_id
         self.latest: Pose | None = None
         self.last_seq = -1
+        self._prev: protocol.MocapPose | None = None
+        self._v = (0.0, 0.0)
         self.rejected: Counter = Counter()
         self.forwarded = 0
         self._fwd = None
@@ -48,11 +51,22 @@ class MocapSource:
             self.rejected["replayed_or_reordered"] += 1
             return
         self.last_seq = p.seq
+        self._v = self._velocity(p)
         age = max(0.0, time.time() - p.stamp_s)
-        self.latest = Pose(p.x_m, p.y_m, p.z_m, p.yaw_rad, time.monotonic() - age)
+        self.latest = Pose(p.x_m, p.y_m, p.z_m, p.yaw_rad, time.monotonic() - age, *self._v)
         if self._fwd is not None and time.monotonic() >= self._fwd_next:
             self._fwd_next = time.monotonic() + self._fwd_period
             self._pool.submit(self._forward, p)
+
+    def _velocity(self, p: protocol.MocapPose, tau_s: float = 0.03) -> tuple[float, float]:
+        """ENU velocity from successive samples, first-order smoothed; reset after a gap."""
+        q, self._prev = self._prev, p
+        dt = p.stamp_s - q.stamp_s if q is not None else 0.0
+        if q is None or not 1e-3 <= dt <= 0.25:
+            return (0.0, 0.0) if q is None or dt > 0.25 else self._v
+        a = dt / (dt + tau_s)
+        vx, vy = (p.x_m - q.x_m) / dt, (p.y_m - q.y_m) / dt
+        return self._v[0] + a * (vx - self._v[0]), self._v[1] + a * (vy - self._v[1])
 
     def _forward(self, p: protocol.MocapPose) -> None:
         from mavsdk.plugins.mocap import AngleBody, Covariance, PositionBody, VisionPositionEstimate

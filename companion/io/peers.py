@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import random
 import time
 from collections import Counter
 from dataclasses import dataclass, field
@@ -32,26 +33,34 @@ class PeerLink:
     settings: ZenohSettings
     timeout_s: float
     max_plausible_s: float
+    edges: list[tuple[int, int]] = field(default_factory=list)  # the mission graph, by UAV id
+    shim: tuple[float, float, float] = (0.0, 0.0, 0.0)  # fault shim: delay_s, jitter_s, loss
     table: NeighbourTable = field(init=False)
     ready: dict[int, float] = field(default_factory=dict)  # uav id -> first ready stamp
     states: dict[int, str] = field(default_factory=dict)
     rejected: Counter = field(default_factory=Counter)
     alive: set[int] = field(default_factory=set)
     events: list[tuple[float, str]] = field(default_factory=list)
+    clock_age_min: dict[int, float] = field(default_factory=dict)  # uav id -> min(receive - stamp) [s]
+    shimmed: Counter = field(default_factory=Counter)
 
     def __post_init__(self) -> None:
         self.table = NeighbourTable(frozenset(self.neighbours), self.timeout_s)
         self.seq = 0
         self.session = None
         self.silent: set[int] = set()
+        self.part: frozenset[int] = frozenset(self.team)
+        self.rng = random.Random(self.uav_id)
 
     async def open(self) -> None:
         loop = asyncio.get_running_loop()
+        self.loop = loop
         self.session = await loop.run_in_executor(None, open_session, self.settings)
         s = self.session
         self.pub = s.declare_publisher(protocol.key(self.mission, "peer", self.uav_id))
         self.token = s.liveliness().declare_token(protocol.key(self.mission, "alive", self.uav_id))
-        self.sub = subscribe_to_loop(s, protocol.key(self.mission, "peer", "*"), loop, self._on_peer)
+        handler = self._on_peer if self.shim == (0.0, 0.0, 0.0) else self._through_shim
+        self.sub = subscribe_to_loop(s, protocol.key(self.mission, "peer", "*"), loop, handler)
 
         def on_alive(sample) -> None:
             try:
@@ -77,6 +86,15 @@ class PeerLink:
         msg = protocol.PeerValue(self.uav_id, self.seq, time.time(), float(value), law, state)
         self.pub.put(protocol.encode_peer(msg))
 
+    def _through_shim(self, key: str, data: bytes) -> None:
+        """Fault injection on the inbound path: loss, then delay plus uniform jitter (may reorder)."""
+        delay_s, jitter_s, loss = self.shim
+        if loss and self.rng.random() < loss:
+            self.shimmed["lost"] += 1
+            return
+        self.shimmed["delayed"] += 1
+        self.loop.call_later(delay_s + self.rng.uniform(0.0, jitter_s), self._on_peer, key, data)
+
     def _on_peer(self, key: str, data: bytes) -> None:
         try:
             sender = protocol.id_from_key(key)
@@ -90,6 +108,8 @@ class PeerLink:
             self.rejected["not_in_team"] += 1
             return
         now = time.time()
+        age = now - msg.stamp_s  # transit time plus the clock offset between us
+        self.clock_age_min[sender] = min(age, self.clock_age_min.get(sender, age))
         if msg.state == "ready" and sender not in self.ready:
             self.ready[sender] = msg.value
         prev = self.states.get(sender)
@@ -118,8 +138,43 @@ class PeerLink:
             self.events.append((time.time(), f"peer {uid} liveliness lost"))
             if uid in self.table.neighbours:
                 self.table.withdraw(uid)
+            self._check_split()
         else:
             self.alive.add(uid)
+
+    def reachable(self) -> frozenset[int]:
+        """The UAVs still alive that this one can reach along the mission graph (itself included)."""
+        up = (self.alive | {self.uav_id}) & set(self.team)
+        adj: dict[int, set[int]] = {u: set() for u in up}
+        for a, b in self.edges:
+            if a in up and b in up:
+                adj[a].add(b)
+                adj[b].add(a)
+        seen, todo = {self.uav_id}, [self.uav_id]
+        while todo:
+            for nxt in adj[todo.pop()] - seen:
+                seen.add(nxt)
+                todo.append(nxt)
+        return frozenset(seen)
+
+    def _check_split(self) -> None:
+        part = self.reachable()
+        cut = sorted((self.alive & set(self.team)) - part)
+        if part != self.part and cut:
+            self.events.append(
+                (time.time(), f"team split: my part is {sorted(part)}, cut off from {cut} (alive, unreachable)")
+            )
+        self.part = part
+
+    def clock_offsets(self, tolerance_s: float) -> dict[int, float]:
+        """Peers whose clock is off beyond what the team can take, from min(receive - send).
+
+        One-way ages mix transit time and clock offset. A negative age is unambiguous (the
+        peer's clock is ahead of ours by at least that much); a positive one is allowed up to the
+        peer timeout (latency). A peer ahead by more than ``tolerance_s`` is flagged here, and a
+        peer behind us sees us ahead, so one of the two always notices.
+        """
+        return {u: a for u, a in self.clock_age_min.items() if a < -tolerance_s or a > self.timeout_s}
 
     def neighbour_max(self, now_s: float) -> float:
         fresh = self.table.fresh(now_s)

@@ -17,23 +17,31 @@ import zenoh
 
 @dataclass(frozen=True)
 class ZenohSettings:
-    """Explicit endpoints (``tcp/127.0.0.1:PORT``) and/or multicast scouting."""
+    """Explicit endpoints (``tcp/127.0.0.1:PORT``) and/or multicast scouting.
 
-    mode: str = "peer"
+    With ``config_file`` (a JSON5 Zenoh config: TLS, credentials, router), the file decides
+    everything these fields leave at ``None`` / empty; without it: peer mode, multicast on.
+    """
+
+    mode: str | None = None
     listen: tuple[str, ...] = ()
     connect: tuple[str, ...] = ()
-    multicast: bool = True
+    multicast: bool | None = None
     config_file: str | None = None
     extra: dict = field(default_factory=dict)  # json5 key -> python value, inserted as is
 
     def to_config(self) -> zenoh.Config:
         cfg = zenoh.Config.from_file(self.config_file) if self.config_file else zenoh.Config()
-        cfg.insert_json5("mode", json.dumps(self.mode))
+        mode = self.mode or (None if self.config_file else "peer")
+        if mode:
+            cfg.insert_json5("mode", json.dumps(mode))
         if self.listen:
             cfg.insert_json5("listen/endpoints", json.dumps(list(self.listen)))
         if self.connect:
             cfg.insert_json5("connect/endpoints", json.dumps(list(self.connect)))
-        cfg.insert_json5("scouting/multicast/enabled", json.dumps(self.multicast))
+        multicast = self.multicast if self.multicast is not None else (None if self.config_file else True)
+        if multicast is not None:
+            cfg.insert_json5("scouting/multicast/enabled", json.dumps(multicast))
         for k, v in self.extra.items():
             cfg.insert_json5(k, json.dumps(v))
         return cfg

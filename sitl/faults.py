@@ -1,0 +1,296 @@
+"""The fault-injection suite: each fault a real SITL run (fake PX4s + ``companion fly`` processes).
+
+``companion replay --faults NAME|all`` flies ``mission_configs/sitl/ring5.toml`` (five UAVs on a
+ring, ~12 s flights) once per fault, injects the fault mid-flight through the replay's timed
+actions (kill a companion, a command on a fake PX4's control channel, a hostile Zenoh session)
+and checks from the flight logs what must hold:
+
+- the parts of the team that should arrive do, together (spread_s <= 0.15 per part);
+- the UAV hit by the fault leaves the way it should (its log says why) and the others carry on;
+- every log is complete (ends in DONE), except a killed companion's;
+- messages rejected by reason, summed over the logs.
+"""
+
+from __future__ import annotations
+
+import ast
+import csv
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from companion.config import MissionConfig, load
+from companion.core.metrics import spread
+from sitl.replay import Action, Plan, ReplayError, run_sitl
+
+AT_S = 4.0  # faults strike this long into the flight (of ~12 s)
+
+
+@dataclass(frozen=True)
+class Fault:
+    name: str
+    what: str
+    plan: Plan = field(default_factory=Plan)
+    sets: tuple[str, ...] = ()
+    killed: tuple[int, ...] = ()  # UAV ids whose companion is killed (their log ends abruptly)
+    leaves: dict[int, str] = field(default_factory=dict)  # UAV id -> text its log must show
+    parts: tuple[tuple[int, ...], ...] | None = None  # groups that arrive together (None: the rest)
+    must_log: dict[int, tuple[str, ...]] = field(default_factory=dict)  # UAV id -> texts in its log
+    spread_s: float = 0.15
+    max_ratio: float | None = None  # t* / lower bound at most this (the team was not made to wait)
+    min_rejected: tuple[str, ...] = ()  # these rejection reasons must have been counted
+
+
+def hostile_peer(cfg: MissionConfig) -> None:
+    """A session that is no member: captures real peer messages, then sends poison and replays."""
+    from companion import protocol
+    from companion.io.zenoh_link import ZenohSettings, open_session
+
+    base = cfg.flight.zenoh_port_base
+    z = ZenohSettings(connect=tuple(f"tcp/127.0.0.1:{base + i}" for i in range(cfg.n)), multicast=False)
+    s = open_session(z)
+    captured: list[tuple[str, bytes]] = []
+    sub = s.declare_subscriber(
+        protocol.key(cfg.mission.name, "peer", "*"),
+        lambda smp: captured.append((str(smp.key_expr), smp.payload.to_bytes())),
+    )
+    time.sleep(1.0)
+    sub.undeclare()
+    mission = cfg.mission.name
+
+    def put(uav: int | str, body: object, raw: bytes | None = None) -> None:
+        data = raw if raw is not None else json.dumps(body).encode()
+        s.put(protocol.key(mission, "peer", uav), data)
+
+    for _ in range(5):
+        now = time.time()
+        ok = {"v": 1, "id": 2, "seq": 10**9, "t": now, "law": cfg.control.law, "st": "fly"}
+        put(2, raw=b'{"v":1,"id":2,"seq":1000000000,"t":%f,"val":NaN,"law":"robust","st":"fly"}' % now, body=None)
+        put(2, raw=b'{"v":1,"id":2,"seq":1000000000,"t":%f,"val":Infinity,"law":"robust","st":"fly"}' % now, body=None)
+        put(2, {**ok, "val": -5.0})  # negative: implausible
+        put(2, {**ok, "val": now + 1e9})  # absurd: past the plausibility cap
+        put(2, {**ok, "v": 2, "val": now})  # wrong schema version
+        put(2, {**ok, "id": 3, "val": now + 100})  # sender id does not match the key
+        put(99, {**ok, "id": 99, "val": now + 100})  # not a member of the team
+        put(2, {**ok, "t": now + 3600, "val": now + 100})  # stamped in the future
+        put(2, None, raw=b"x" * (protocol.MAX_PAYLOAD + 1))  # oversized
+        put(2, None, raw=bytes(range(256))[:64])  # garbage
+        put("not-a-number", {**ok, "val": now})  # a key that names no UAV
+        for k, data in captured:  # replayed: old sequence numbers
+            s.put(k, data)
+        time.sleep(0.3)
+    s.close()
+
+
+def catalogue(cfg: MissionConfig) -> dict[str, Fault]:
+    """Every fault of the suite, by name (UAV ids 1-5 of ring5; plan indices are 0-4)."""
+    ids = [u.id for u in cfg.uavs]
+    out = [
+        Fault(
+            "kill_one",
+            "companion of UAV 3 killed (SIGKILL) mid-flight",
+            Plan(actions=(Action(AT_S, "kill", 2),), may_leave=frozenset({2})),
+            killed=(3,),
+            must_log={2: ("peer 3 liveliness lost",), 4: ("peer 3 liveliness lost",)},
+        ),
+        Fault(
+            "split_ring",
+            "companions of UAVs 1 and 3 killed: the ring splits into {2} and {4, 5}",
+            Plan(actions=(Action(AT_S, "kill", 0), Action(AT_S, "kill", 2)), may_leave=frozenset({0, 2})),
+            killed=(1, 3),
+            parts=((2,), (4, 5)),
+            must_log={4: ("team split: my part is [4, 5]",), 2: ("team split: my part is [2]",)},
+        ),
+        Fault(
+            "peer_delay",
+            "every peer message delayed 100 ms + up to 40 ms jitter, 30 % lost (shim in the peer adapter)",
+            sets=("comms.shim_delay_s=0.1", "comms.shim_jitter_s=0.04", "comms.shim_loss=0.3"),
+        ),
+        Fault(
+            "mocap_dropout",
+            "UAV 2 flies on mocap; 0.5 s mocap blackout: it hovers, the team waits, it resumes",
+            Plan(
+                fake_args={
+                    1: (
+                        "--mocap-hz",
+                        "100",
+                        "--zenoh-connect",
+                        f"tcp/127.0.0.1:{cfg.flight.zenoh_port_base + 1}",
+                        "--no-multicast",
+                    )
+                },
+                fly_args={1: ("--pose", "mocap")},
+                actions=(Action(AT_S, "fake", 1, {"cmd": "mocap_blackout", "s": 0.5}),),
+            ),
+            must_log={2: ("pose stale", "pose back after")},
+        ),
+        Fault(
+            "autopilot_link_lost",
+            "UAV 4's MAVLink link cut: its companion aborts and withdraws, the others carry on",
+            Plan(actions=(Action(AT_S, "fake", 3, {"cmd": "link_cut", "on": True}),), may_leave=frozenset({3})),
+            leaves={4: "autopilot link lost"},
+            must_log={3: ("peer 4 withdrew",)},
+        ),
+        Fault(
+            "loop_stall",
+            "UAV 5's event loop blocks for 2 s: the watchdog commands Hold within 0.5 s",
+            Plan(fly_args={4: ("--fault-stall", f"{AT_S}:2.0")}, may_leave=frozenset({4})),
+            leaves={5: "watchdog fired"},
+            must_log={5: ("watchdog: no setpoint for 0.4", "Hold sent")},
+        ),
+        Fault(
+            "pilot_takeover",
+            "the pilot of UAV 1 switches to Position: its companion stops commanding, withdraws",
+            Plan(actions=(Action(AT_S, "fake", 0, {"cmd": "pilot_takeover"}),), may_leave=frozenset({0})),
+            leaves={1: "pilot takeover"},
+            must_log={2: ("peer 1 withdrew",)},
+        ),
+        Fault(
+            "offboard_refused",
+            "UAV 3's autopilot refuses offboard: bounded retries, a clean abort, the others fly",
+            Plan(fake_args={2: ("--refuse-offboard",)}, may_leave=frozenset({2})),
+            leaves={3: "offboard"},
+            must_log={3: ("offboard start refused",)},
+        ),
+        Fault(
+            "mavlink_garbage",
+            "400 malformed or misaddressed MAVLink datagrams into UAV 2's companion link",
+            Plan(actions=(Action(2.0, "fake", 1, {"cmd": "garbage", "n": 400}),)),
+        ),
+        Fault(
+            "hostile_peer",
+            "a non-member Zenoh session sends NaN, inf, negative, absurd, wrong-version, mis-sent,"
+            " future-stamped, oversized, garbage and replayed peer messages",
+            Plan(actions=(Action(1.0, "call", call=lambda: hostile_peer(cfg)),)),
+            max_ratio=1.10,
+            min_rejected=(
+                "peer.non_finite",
+                "peer.implausible",
+                "peer.schema_version",
+                "peer.sender_mismatch",
+                "peer.not_in_team",
+                "peer.bad_stamp",
+                "peer.oversized",
+                "peer.garbage",
+                "peer.bad_key",
+                "peer.replayed_or_reordered",
+            ),
+        ),
+    ]
+    assert all(set(f.leaves) | set(f.killed) <= set(ids) for f in out)
+    return {f.name: f for f in out}
+
+
+# ---- reading the logs -----------------------------------------------------------------------
+
+
+def log_events(path: Path) -> list[tuple[float, str]]:
+    with path.open() as f:
+        return [(float(r["t_s"]), r["event"]) for r in csv.DictReader(f) if r["event"]]
+
+
+def _ticks(path: Path) -> tuple[np.ndarray, np.ndarray]:
+    with path.open() as f:
+        rows = [r for r in csv.DictReader(f) if not r["event"] and r["state"] == "fly"]
+    return np.array([float(r["t_s"]) for r in rows]), np.array([float(r["r_m"]) for r in rows])
+
+
+def evaluate(fault: Fault, cfg: MissionConfig, out: Path, summary: dict | None, error: str | None) -> dict:
+    """Check the fault's expectations against the flight logs; the suite's row for it."""
+    checks: list[tuple[str, bool]] = []
+    if error:
+        checks.append((f"replay ran: {error}", False))
+    logs = {u.id: out / f"uav{u.id}.csv" for u in cfg.uavs}
+    events = {i: log_events(p) if p.exists() else [] for i, p in logs.items()}
+    texts = {i: [e for _, e in ev] for i, ev in events.items()}
+    arrived = {i: next((t for t, e in ev if "-> arrived" in e), None) for i, ev in events.items()}
+    rejected: dict[str, int] = {}
+    for tx in texts.values():
+        for e in tx:
+            if e.startswith("rejected messages: "):
+                for k, v in ast.literal_eval(e.removeprefix("rejected messages: ")).items():
+                    rejected[k] = rejected.get(k, 0) + v
+    complete = {i: any("-> done" in e for e in tx) for i, tx in texts.items()}
+    checks.append(
+        ("every log complete (killed ones excepted)", all(complete[i] for i in logs if i not in fault.killed))
+    )
+    for i in fault.killed:
+        checks.append((f"UAV {i} killed, did not arrive", arrived[i] is None))
+    for i, why in fault.leaves.items():
+        checks.append((f"UAV {i} left: '{why}'", arrived[i] is None and any(why in e for e in texts[i])))
+    for i, needles in fault.must_log.items():
+        for n in needles:
+            checks.append((f"UAV {i} log: '{n}'", any(n in e for e in texts[i])))
+    gone = set(fault.killed) | set(fault.leaves)
+    parts = fault.parts or (tuple(i for i in logs if i not in gone),)
+    part_rows = []
+    by_id = {u.id: u for u in cfg.uavs}
+    for part in parts:
+        times = [arrived[i] for i in part]
+        if any(t is None for t in times):
+            checks.append((f"part {list(part)} all arrive", False))
+            continue
+        t_star = min(times)
+        dist = []
+        for i in part:
+            t, r = _ticks(logs[i])
+            dist.append(float(np.interp(t_star, t, r)))
+        _, s_s = spread(np.array(dist), np.array([by_id[i].speed_m_s for i in part]), cfg.mission.arrival_radius_m)
+        part_rows.append({"part": list(part), "spread_s": s_s})
+        checks.append(
+            (f"part {list(part)} arrives together (spread {s_s:.3f} s <= {fault.spread_s})", s_s <= fault.spread_s)
+        )
+    if fault.max_ratio is not None and summary:
+        checks.append(
+            (
+                f"team not made to wait (ratio {summary['ratio']:.3f} <= {fault.max_ratio})",
+                bool(summary["ratio"] <= fault.max_ratio),
+            )
+        )
+    for reason in fault.min_rejected:
+        checks.append((f"rejected and counted: {reason}", bool(rejected.get(reason, 0) > 0)))
+    return {
+        "fault": fault.name,
+        "what": fault.what,
+        "survived": bool(all(ok for _, ok in checks)),
+        "checks": [{"check": c, "ok": ok} for c, ok in checks],
+        "parts": part_rows,
+        "rejected": dict(sorted(rejected.items())),
+        "logs_complete": bool(all(complete[i] for i in logs if i not in fault.killed)),
+        "ratio": summary["ratio"] if summary else None,
+    }
+
+
+def run_fault(name: str, config: str, sets: list[str], out: Path, on_tick=None) -> dict:
+    cfg = load(config, sets)
+    fault = catalogue(cfg)[name]
+    all_sets = [*sets, *fault.sets]
+    summary, error = None, None
+    try:
+        summary = run_sitl(config, all_sets, out, on_tick, fault.plan)
+    except ReplayError as exc:
+        error = str(exc)
+    row = evaluate(fault, load(config, all_sets), out, summary, error)
+    (out / "fault.json").write_text(to_json(row, indent=1))
+    return row
+
+
+def to_json(row: dict, indent: int | None = None) -> str:
+    """JSON of a fault row (numpy scalars as Python numbers)."""
+    return json.dumps(row, indent=indent, default=lambda o: o.item() if hasattr(o, "item") else str(o))
+
+
+def summary_md(rows: list[dict]) -> str:
+    lines = ["| fault | survived | parts: spread [s] | rejected by reason | logs complete |", "|---|---|---|---|---|"]
+    for r in rows:
+        parts = "; ".join(f"{p['part']}: {p['spread_s']:.3f}" for p in r["parts"]) or "-"
+        rej = ", ".join(f"{k} {v}" for k, v in r["rejected"].items()) or "none"
+        lines.append(f"| {r['fault']} | {'yes' if r['survived'] else 'NO'} | {parts} | {rej} | {r['logs_complete']} |")
+    for r in rows:
+        bad = [c["check"] for c in r["checks"] if not c["ok"]]
+        if bad:
+            lines.append(f"\n{r['fault']} failed: " + "; ".join(bad))
+    return "\n".join(lines) + "\n"
