@@ -46,6 +46,7 @@ class Control:
     margin_s: float = 0.0
     count_tol_s: float = 0.25
     lock_T_s: float = 0.5
+    lock_slack_s: float = 0.05  # robust: lock only when on time within this
     pose_filter_s: float = 0.1
     raise_deadband_s: float = 0.02
     gap_tol_s: float = 0.05
@@ -281,6 +282,7 @@ def _validate(cfg: MissionConfig) -> None:
         "margin_s",
         "count_tol_s",
         "lock_T_s",
+        "lock_slack_s",
         "pose_filter_s",
         "raise_deadband_s",
         "gap_tol_s",
@@ -481,7 +483,9 @@ def law_config(cfg: MissionConfig, steer_by_course: bool = False) -> LawConfig:
         margin_s=c.margin_s,
         count_tol_s=c.count_tol_s,
         lock_T_s=c.lock_T_s,
+        lock_slack_s=c.lock_slack_s,
         pose_filter_s=c.pose_filter_s,
         raise_deadband_s=c.raise_deadband_s,
         gap_tol_s=c.gap_tol_s,
+        arrival_radius_m=cfg.mission.arrival_radius_m,
     )

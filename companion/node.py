@@ -13,10 +13,14 @@ Lifecycle, every transition logged with its reason:
   same core function as the simulator),
   setpoint forward = v, right = 0, down = altitude hold, yaw rate from omega (converted in
   ``companion.core.frames``); this UAV's value to its peers.
-- Failsafes: stale pose -> Hold; a watchdog *thread* commands Hold when no setpoint was produced
-  for ``flight.watchdog_s`` (MAVSDK would re-send the last one forever); a mode change away from
-  offboard (pilot) -> stop commanding at once, never re-enter offboard, tell the peers; leaving
-  the arena -> Hold; lost peers leave the consensus (timeout or liveliness).
+- Failsafes: stale pose -> hover in place while the team waits (its deadline rises), resume when
+  it is back, Hold after ``flight.pose_lost_s``; autopilot telemetry silent -> abort, withdraw; a
+  watchdog *thread* commands Hold when no setpoint was produced for ``flight.watchdog_s`` (MAVSDK
+  would re-send the last one forever); a mode change away from offboard (pilot) -> stop
+  commanding at once, never re-enter offboard, tell the peers; leaving the arena -> Hold; lost
+  peers leave the consensus (timeout or liveliness), a cut of the graph is logged; a vehicle
+  already armed at start is never taken over; a peer clock too far off stops the start; SIGINT /
+  SIGTERM -> Hold, withdraw.
 """
 
 from __future__ import annotations
@@ -223,6 +227,12 @@ class Node:
             await asyncio.sleep(0.2)
         else:
             raise Abort("preflight: not armable / no local position after 20 s", hold=False)
+        rate_hz = 2.0 * self.o.cfg.control.rate_hz  # fresh telemetry at every tick, not every other
+        try:
+            await self.ap.telemetry.set_rate_position_velocity_ned(rate_hz)
+            await self.ap.telemetry.set_rate_attitude_euler(rate_hz)
+        except Exception as exc:  # noqa: BLE001 - the default rates still fly, with older poses
+            self.event(f"warning: cannot raise the telemetry rate to {rate_hz:.0f} Hz ({exc})")
         try:
             loss = await self.ap.param.get_param_float("COM_OF_LOSS_T")
             if loss > 1.0:
@@ -370,7 +380,8 @@ class Node:
             sent_m = time.monotonic()
             self.last_setpoint_m = sent_m
             self.peers.publish(float(value), cfg.control.law, "fly")
-            r = math.hypot(u.target_x_m - pose.x_m, u.target_y_m - pose.y_m)
+            r = math.hypot(u.target_x_m - pose.x_m, u.target_y_m - pose.y_m)  # logged with the pose's age
+            r_now = math.hypot(u.target_x_m - x_now, u.target_y_m - y_now)  # the arrival test: now
             if self.flog:
                 self.flog.row(
                     now,
@@ -394,12 +405,12 @@ class Node:
                 self.o.stall_at_s = None
                 self.event(f"fault injection: event loop stalls for {self.o.stall_for_s} s")
                 time.sleep(self.o.stall_for_s)  # deliberately blocking: the watchdog must act
-            if r <= radius and counts:
-                self.goto(State.ARRIVED, f"within {r:.3f} m of the target at epoch {now:.3f}")
+            if r_now <= radius and counts:
+                self.goto(State.ARRIVED, f"within {r_now:.3f} m of the target at epoch {now:.3f}")
                 return
-            if r <= radius and not inside:  # early: the law flies through and comes back
-                self.event(f"fly-through: within {r:.3f} m but not due yet")
-            inside = r <= radius
+            if r_now <= radius and not inside:  # early: the law flies through and comes back
+                self.event(f"fly-through: within {r_now:.3f} m but not due yet")
+            inside = r_now <= radius
             next_tick += period
             await asyncio.sleep(max(0.0, next_tick - time.monotonic()))
 

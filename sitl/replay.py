@@ -20,7 +20,7 @@ import numpy as np
 
 from companion.config import MissionConfig, load
 from companion.core.dubins import heading_to_target, path_length
-from companion.core.metrics import lower_bound, spread
+from companion.core.metrics import crossing_time, lower_bound, spread
 from companion.io.plots import plot_flight_logs, read_flight_log
 
 CONTROL_PORT_BASE = 14620  # fake instance i takes fault commands on UDP 127.0.0.1:14620+i
@@ -270,10 +270,17 @@ def summarise(cfg: MissionConfig, logs: list[Path], out: Path, uavs: list | None
     """
     data = [read_flight_log(p) for p in logs]
     team = list(uavs) if uavs is not None else list(cfg.uavs)
+    radius = cfg.mission.arrival_radius_m
     t0 = min(d["t_s"][0] for d in data)
-    t_arr = np.array([d["t_s"][-1] for d in data])
+    # Measured: each logged r belongs to the pose's time (tick time - pose age); the arrival is
+    # the interpolated entry into the disc, not the tick that noticed it (up to 20 ms later).
+    t_meas = [d["t_s"] - d["pose_age_s"] for d in data]
+    t_arr = np.array([crossing_time(tm, d["r_m"], radius) for tm, d in zip(t_meas, data, strict=True)])
     t_star = float(t_arr.min())
-    dist = np.array([float(np.interp(t_star, d["t_s"], d["r_m"])) for d in data])
+    dist = np.array(
+        [max(float(np.interp(t_star, tm, d["r_m"])), radius) for tm, d in zip(t_meas, data, strict=True)]
+    )
+    dist[int(np.argmin(t_arr))] = radius
     every = cfg.uavs
     v = np.array([u.speed_m_s for u in every])
     rho = np.array([u.rho_m for u in every])

@@ -120,3 +120,15 @@ def test_peer_link_logs_a_silent_neighbour_once_and_bounds_values() -> None:
     assert link.neighbour_max(t + 2.0) == -math.inf
     link.neighbour_max(t + 3.0)
     assert [e for _, e in link.events] == ["peer 2 silent for 2.0 s: left the consensus"]
+
+
+def test_crossing_time_interpolates_the_entry_into_the_disc() -> None:
+    from companion.core.metrics import crossing_time
+
+    t = np.array([0.0, 0.02, 0.02, 0.04, 0.06])  # a repeated sample (same measurement time)
+    r = np.array([0.09, 0.07, 0.07, 0.04, 0.02])
+    assert abs(crossing_time(t, r, 0.05) - (0.02 + 0.02 * (0.07 - 0.05) / (0.07 - 0.04))) < 1e-12
+    r_back = np.array([0.03, 0.06, 0.07, 0.04, 0.02])  # inside, out again (a fly-through), back in
+    assert 0.02 < crossing_time(t, r_back, 0.05) < 0.04
+    r_out = np.array([0.12, 0.10, 0.10, 0.08, 0.06])  # last sample 1 cm out, closing 1 m/s
+    assert abs(crossing_time(t, r_out, 0.05) - 0.07) < 1e-12

@@ -90,9 +90,8 @@ def test_sitl_paper_scenarios_arrive_together(tmp_path: Path) -> None:
     for name, s in results.items():
         assert s["arrived"] == s["n"] and s["spread_s"] <= 0.10, (name, s["spread_s"])
         assert s["timing"]["tick_error_p99_ms"] == s["timing"]["tick_error_p99_ms"]  # measured (not NaN)
-    # Table I set 2: |r1 - r2| was 0.02-0.06 m and the ratio 1.044 here (issue 5 asks <= 0.05 and <= 1.05;
-    # open, see the notes). Asserted with the margin a 2-core machine running 4 processes needs.
-    assert abs(results["table1_set2"]["spread_m"]) <= 0.10 and results["table1_set2"]["ratio"] <= 1.10
+    # Table I set 2 (the issue's figure): |r1 - r2| <= 0.05 m at the first arrival, ratio <= 1.05.
+    assert abs(results["table1_set2"]["spread_m"]) <= 0.05 and results["table1_set2"]["ratio"] <= 1.05
 
 
 def test_ctrl_c_stops_every_child_and_keeps_the_logs(tmp_path: Path) -> None:

@@ -32,6 +32,8 @@ chatters and never arrives. Every crossing of the arrival radius counts as an ar
 - *Hysteresis* on the turn side sigma near phi = 0 and on D membership (L jumps across D).
 - *Terminal lock.* Close to the end (T below ``lock_T_s``) and on time, a UAV freezes its
   deadline: late rises can no longer throw it into a loop it cannot finish.
+- *The disc, not its centre.* An arrival is the entry into the radius R, R / v before the
+  centre; the deadline is for that entry, so UAVs of different speeds enter R together.
 - *Fly-through.* A crossing counts as an arrival only when the UAV is due (deadline within
   ``count_tol_s``); an early crossing is flown through and the UAV comes back.
 """
@@ -66,11 +68,13 @@ class LawConfig:
     side_hyst_rad: float = 0.02  # robust: keep the turn side until |phi| exceeds this
     region_hyst: float = 0.02  # robust: D hysteresis, fraction of rho
     lock_T_s: float = 0.5  # robust: terminal lock below this T (0: off)
+    lock_slack_s: float = 0.05  # robust: ... when on time within this
     unlock_s: float = 1.0  # robust: a lock this far past its deadline (a miss) is released
     gap_tol_s: float = 0.05  # robust: arrive up to this early rather than loop past a Schur gap
     pose_filter_s: float = 0.1  # robust: complementary pose filter time constant (0: off)
     raise_deadband_s: float = 0.02  # robust: own epoch raises the deadline only past this
     cliff_rad: float = 0.05  # robust: no opening of the bearing this close to the D boundary
+    arrival_radius_m: float = 0.0  # robust: aim to enter the arrival disc (not its centre) on time
 
 
 @dataclass
@@ -188,7 +192,10 @@ def robust_step(obs: Obs, neighbour_max: Any, state: LawState, cfg: LawConfig) -
     r, phi = heading_to_target(x_p, y_p, theta_p, obs.xt_m, obs.yt_m)
     p = xp.abs(phi)
     length = path_length(r, phi, rho)
-    own_epoch = now + horizon + length / v
+    # The arrival is the entry into the disc of radius R, R / v before the centre: aiming the
+    # centre at the deadline makes UAVs of different speeds enter R (1/v_i - 1/v_j) apart.
+    lead = cfg.arrival_radius_m
+    own_epoch = now + horizon + (length - lead) / v
 
     # Team deadline: sticky max; own epoch raised past the Schur gap if the deadline is in it.
     base = xp.maximum(state.deadline_s, neighbour_max)
@@ -197,9 +204,9 @@ def robust_step(obs: Obs, neighbour_max: Any, state: LawState, cfg: LawConfig) -
     own_epoch = xp.where(own_epoch > base + cfg.raise_deadband_s, own_epoch, NEG_INF)
     cand = xp.maximum(base, own_epoch)
     gap_lo, gap_hi = length_gap(r, rho)
-    need = v * (cand - now - horizon)
+    need = v * (cand - now - horizon) + lead
     in_gap = xp.logical_and(xp.logical_and(length <= gap_lo, gap_lo + v * cfg.gap_tol_s < need), need < gap_hi)
-    own_epoch = xp.where(in_gap, now + horizon + gap_hi / v + 1e-6, own_epoch)
+    own_epoch = xp.where(in_gap, now + horizon + (gap_hi - lead) / v + 1e-6, own_epoch)
     # A locked UAV (see below) keeps its own epoch out of the team deadline: in the last
     # instants the coast prediction can pass the target and L jumps to ~2 pi rho. It unlocks
     # and speaks again only once its deadline is ``unlock_s`` past (it missed).
@@ -209,7 +216,7 @@ def robust_step(obs: Obs, neighbour_max: Any, state: LawState, cfg: LawConfig) -
     deadline = xp.maximum(xp.maximum(state.deadline_s, neighbour_max), own_epoch)
 
     use = xp.where(locked_prev, state.lock_deadline_s, deadline)
-    slack = use - now - horizon - length / v  # > 0: early, must lose this much time
+    slack = use - now - horizon - (length - lead) / v  # > 0: early, must lose this much time
 
     # Side of the target with hysteresis (phi ~ 0 must not flip the turn direction).
     side = xp.where(phi > cfg.side_hyst_rad, 1.0, xp.where(phi < -cfg.side_hyst_rad, -1.0, state.side))
@@ -218,7 +225,7 @@ def robust_step(obs: Obs, neighbour_max: Any, state: LawState, cfg: LawConfig) -
     band = cfg.region_hyst * rho
     in_d = xp.where(state.in_d, margin < band, margin < -band)
 
-    need = v * (use - now - horizon - cfg.margin_s)
+    need = v * (use - now - horizon - cfg.margin_s) + lead
     # Locked: home on the target along the optimal path; a few ms of slack are not worth the
     # bearing offsets that absorbing them takes at short range (they make it miss the disc).
     need = xp.where(locked_prev, xp.minimum(need, length), need)
@@ -240,12 +247,12 @@ def robust_step(obs: Obs, neighbour_max: Any, state: LawState, cfg: LawConfig) -
     # heard, always: a team that later loses its peers still arrives.
     heard = xp.logical_or(xp.logical_or(neighbour_max > NEG_INF, not cfg.expect_peers), state.heard)
     lock_now = xp.logical_and(
-        xp.logical_and(length / v < cfg.lock_T_s, xp.abs(slack) < 0.05),
+        xp.logical_and(length / v < cfg.lock_T_s, xp.abs(slack) < cfg.lock_slack_s),
         xp.logical_and(xp.logical_not(locked_prev), heard),
     )
     locked = xp.logical_or(locked_prev, lock_now)
     lock_deadline = xp.where(lock_now, use, state.lock_deadline_s)
-    counts = xp.logical_and((use - now) <= length / v + cfg.count_tol_s, xp.logical_or(heard, locked))
+    counts = xp.logical_and((use - now) <= (length - lead) / v + cfg.count_tol_s, xp.logical_or(heard, locked))
     new = LawState(
         synced=xp.abs(slack) < 0.05,
         side=side,
@@ -278,7 +285,7 @@ def hold_value(obs: Obs, state: LawState, cfg: LawConfig, resume_s: float) -> tu
     nan = float("nan")
     if cfg.law == "paper":
         return t_own, state
-    deadline = xp.maximum(state.deadline_s, obs.now_s + resume_s + t_own)
+    deadline = xp.maximum(state.deadline_s, obs.now_s + resume_s + t_own - cfg.arrival_radius_m / obs.speed_m_s)
     new = replace(
         state, deadline_s=deadline, locked=False, omega_act=0.0, omega_cmd=0.0, est_x=nan, est_y=nan, est_th=nan
     )

@@ -12,6 +12,28 @@ import numpy as np
 from companion.core.dubins import length_gap, path_length
 
 
+def crossing_time(t_s: np.ndarray, r_m: np.ndarray, radius_m: float) -> float:
+    """When a sampled distance last entered the arrival disc, interpolated between samples.
+
+    ``t_s`` are the measurement times (a flight log's tick time minus the pose age; a repeated
+    sample has the same time and is skipped), ``r_m`` the distances; the last sample is inside
+    (or just outside, when the arrival was judged on the pose carried to the tick).
+    The tick that notices an arrival comes up to a period after it: 20 ms is 2 cm at 1 m/s.
+    """
+    t, idx = np.unique(np.asarray(t_s, dtype=float), return_index=True)
+    r = np.asarray(r_m, dtype=float)[idx]
+    if r[-1] > radius_m:  # judged inside on the pose carried to the tick: extrapolate the last segment
+        closing = r[-2] - r[-1] if len(r) > 1 else 0.0
+        return float(t[-1] + (r[-1] - radius_m) * (t[-1] - t[-2]) / closing) if closing > 0 else float(t[-1])
+    k = len(r) - 1
+    while k > 0 and r[k - 1] <= radius_m:
+        k -= 1
+    if k == 0:
+        return float(t[0])
+    a, b = k - 1, k
+    return float(t[a] + (r[a] - radius_m) / (r[a] - r[b]) * (t[b] - t[a]))
+
+
 def spread(dist_m: np.ndarray, speed_m_s: np.ndarray, radius_m: float) -> tuple[float, float]:
     """(spread_m, spread_s) at the first arrival."""
     out = np.maximum(dist_m - radius_m, 0.0)

@@ -82,7 +82,7 @@ def read_flight_log(path: str | Path) -> dict[str, np.ndarray]:
     """The tick rows (not the event rows) of a ``companion fly`` CSV as float arrays."""
     import csv
 
-    cols = ("t_s", "x_m", "y_m", "T_s", "r_m", "omega_rad_s")
+    cols = ("t_s", "x_m", "y_m", "T_s", "r_m", "omega_rad_s", "pose_age_s")
     data: dict[str, list[float]] = {c: [] for c in cols}
     with Path(path).open() as f:
         for row in csv.DictReader(f):
