@@ -266,18 +266,23 @@ class Node:
         streamed_since = None
         tries = 0
         next_try = 0.0
+        ready_seen_m = 0.0
+        clock_checked = False
         while True:
             self.peers.publish(my_ready, cfg.control.law, "ready")
             self._check_link()
             if start_epoch is None and team <= set(self.peers.ready):
                 start_epoch = max(self.peers.ready[i] for i in team) + cfg.flight.start_delay_s
                 self.event(f"team ready: start at epoch {start_epoch:.3f}")
+                ready_seen_m = time.monotonic()
+            if start_epoch is not None and not clock_checked and time.monotonic() - ready_seen_m > 0.5:
+                clock_checked = True  # half a second of two-way ready traffic, before offboard
                 off = self.peers.clock_offsets(cfg.flight.max_clock_offset_s)
                 if off:
                     worst = ", ".join(f"UAV {u}: {a:+.3f} s" for u, a in sorted(off.items()))
                     raise Abort(
                         f"clock offset beyond flight.max_clock_offset_s = {cfg.flight.max_clock_offset_s} s"
-                        f" ({worst}; receive - send time): synchronise the clocks (chrony)"
+                        f" ({worst}, ours minus theirs): synchronise the clocks (chrony)"
                     )
             if start_epoch is not None:
                 await self._hover_setpoint()

@@ -65,6 +65,10 @@ class PeerValue:
     value: float  # robust law: team deadline epoch [s]; paper's law: T_i [s]
     law: str
     state: str = "fly"  # "ready", "fly", "arrived", "withdrawn"
+    # Optional ("ready" messages): per neighbour id, the smallest (receive - send) time this UAV
+    # has seen from it. With the neighbour's own figure for us it gives the clock offset
+    # (a_ij - a_ji) / 2 free of the transit time.
+    ages: dict[int, float] | None = None
 
 
 def _loads(data: bytes) -> dict:
@@ -121,11 +125,30 @@ def decode_mocap(data: bytes, key_id: int | None = None) -> MocapPose:
     return p
 
 
+MAX_AGES = 16  # entries of PeerValue.ages (a UAV's neighbours)
+
+
 def encode_peer(p: PeerValue) -> bytes:
-    return json.dumps(
-        {"v": VERSION, "id": p.uav_id, "seq": p.seq, "t": p.stamp_s, "val": p.value, "law": p.law, "st": p.state},
-        separators=(",", ":"),
-    ).encode()
+    obj = {"v": VERSION, "id": p.uav_id, "seq": p.seq, "t": p.stamp_s, "val": p.value, "law": p.law, "st": p.state}
+    if p.ages:
+        obj["ages"] = {str(k): round(v, 5) for k, v in sorted(p.ages.items())[:MAX_AGES]}
+    return json.dumps(obj, separators=(",", ":")).encode()
+
+
+def _ages(o: dict) -> dict[int, float] | None:
+    raw = o.get("ages")
+    if raw is None:
+        return None
+    if not isinstance(raw, dict) or len(raw) > MAX_AGES:
+        raise ProtocolError("schema")
+    out = {}
+    for k, v in raw.items():
+        if not (isinstance(k, str) and k.isdigit()) or isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise ProtocolError("schema")
+        if not math.isfinite(v):
+            raise ProtocolError("non_finite")
+        out[int(k)] = float(v)
+    return out
 
 
 def decode_peer(data: bytes, key_id: int | None = None) -> PeerValue:
@@ -133,7 +156,7 @@ def decode_peer(data: bytes, key_id: int | None = None) -> PeerValue:
     law, state = o.get("law"), o.get("st")
     if not isinstance(law, str) or not isinstance(state, str):
         raise ProtocolError("schema")
-    p = PeerValue(_int(o, "id"), _int(o, "seq"), _num(o, "t"), _num(o, "val"), law, state)
+    p = PeerValue(_int(o, "id"), _int(o, "seq"), _num(o, "t"), _num(o, "val"), law, state, _ages(o))
     if key_id is not None and p.uav_id != key_id:
         raise ProtocolError("sender_mismatch")
     return p

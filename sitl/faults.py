@@ -42,6 +42,7 @@ class Fault:
     spread_s: float = 0.15
     max_ratio: float | None = None  # t* / lower bound at most this (the team was not made to wait)
     min_rejected: tuple[str, ...] = ()  # these rejection reasons must have been counted
+    waits_for: int | None = None  # this UAV hovers: every other UAV's deadline must rise meanwhile
 
 
 def hostile_peer(cfg: MissionConfig) -> None:
@@ -126,6 +127,7 @@ def catalogue(cfg: MissionConfig) -> dict[str, Fault]:
                 actions=(Action(AT_S, "fake", 1, {"cmd": "mocap_blackout", "s": 0.5}),),
             ),
             must_log={2: ("pose stale", "pose back after")},
+            waits_for=2,
         ),
         Fault(
             "autopilot_link_lost",
@@ -244,6 +246,20 @@ def evaluate(fault: Fault, cfg: MissionConfig, out: Path, summary: dict | None, 
         checks.append(
             (f"part {list(part)} arrives together (spread {s_s:.3f} s <= {fault.spread_s})", s_s <= fault.spread_s)
         )
+    if fault.killed and summary:  # the survivors noticed each kill within the peer timeout
+        kills = {cfg.uavs[a["index"]].id: a["wall_s"] for a in summary.get("actions", []) if a["kind"] == "kill"}
+        for victim, t_kill in kills.items():
+            for i in logs:
+                if i in fault.killed:
+                    continue
+                seen = [t for t, e in events[i] if e == f"peer {victim} liveliness lost"]
+                lag = seen[0] - t_kill if seen else float("inf")
+                timeout = cfg.comms.peer_timeout_s
+                checks.append(
+                    (f"UAV {i} noticed UAV {victim}'s kill in {lag:.2f} s <= {timeout}", bool(lag <= timeout))
+                )
+    if fault.waits_for is not None:
+        checks += _team_waited(fault.waits_for, events, logs)
     if fault.max_ratio is not None and summary:
         checks.append(
             (
@@ -263,6 +279,25 @@ def evaluate(fault: Fault, cfg: MissionConfig, out: Path, summary: dict | None, 
         "logs_complete": bool(all(complete[i] for i in logs if i not in fault.killed)),
         "ratio": summary["ratio"] if summary else None,
     }
+
+
+def _team_waited(uav: int, events: dict, logs: dict) -> list[tuple[str, bool]]:
+    """While ``uav`` hovered, every other UAV's deadline rose (the consensus made them wait)."""
+    stale = [t for t, e in events[uav] if e.startswith("pose stale")]
+    back = [t for t, e in events[uav] if e.startswith("pose back")]
+    if not stale or not back:
+        return [(f"UAV {uav} hovered and resumed", False)]
+    out = []
+    for i, path in logs.items():
+        if i == uav:
+            continue
+        with path.open() as f:
+            rows = [r for r in csv.DictReader(f) if not r["event"] and r["state"] == "fly"]
+        before = [float(r["value_s"]) for r in rows if float(r["t_s"]) < stale[0]]
+        after = [float(r["value_s"]) for r in rows if float(r["t_s"]) > back[0] + 0.5]
+        rise = after[0] - before[-1] if before and after else float("nan")
+        out.append((f"UAV {i} waited: its deadline rose {rise:.2f} s", bool(rise > 0.1)))
+    return out
 
 
 def run_fault(name: str, config: str, sets: list[str], out: Path, on_tick=None) -> dict:

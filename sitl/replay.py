@@ -116,6 +116,7 @@ def run_sitl(config: str, sets: list[str], out: Path, on_tick=None, plan: Plan |
     set_args = [a for s in sets for a in ("--set", s)]
     fakes, flies, names = [], [], {}
     threads: list[threading.Thread] = []
+    done: list[dict] = []  # the actions carried out, with their wall-clock time (logs use it too)
     try:
         for i in range(n):
             p = _spawn(
@@ -173,7 +174,9 @@ def run_sitl(config: str, sets: list[str], out: Path, on_tick=None, plan: Plan |
             if pending and t_fly is None and _started(cfg, out):
                 t_fly = time.monotonic()
             while pending and t_fly is not None and time.monotonic() - t_fly >= pending[0].at_s:
-                threads += _act(pending.pop(0), flies, on_tick)
+                a = pending.pop(0)
+                done.append({"at_s": a.at_s, "wall_s": time.time(), "kind": a.kind, "index": a.index})
+                threads += _act(a, flies, on_tick)
             if time.monotonic() > limit:
                 raise ReplayError("the flight did not finish in time")
             if on_tick and time.monotonic() >= next_progress:
@@ -194,6 +197,7 @@ def run_sitl(config: str, sets: list[str], out: Path, on_tick=None, plan: Plan |
         raise ReplayError(f"no UAV arrived; see {out}")
     s = summarise(cfg, [out / f"uav{cfg.uavs[i].id}.csv" for i in arrived], out, [cfg.uavs[i] for i in arrived])
     s["left"] = {cfg.uavs[i].id: flies[i].returncode for i in range(n) if i not in arrived}
+    s["actions"] = done
     return s
 
 
@@ -277,9 +281,7 @@ def summarise(cfg: MissionConfig, logs: list[Path], out: Path, uavs: list | None
     t_meas = [d["t_s"] - d["pose_age_s"] for d in data]
     t_arr = np.array([crossing_time(tm, d["r_m"], radius) for tm, d in zip(t_meas, data, strict=True)])
     t_star = float(t_arr.min())
-    dist = np.array(
-        [max(float(np.interp(t_star, tm, d["r_m"])), radius) for tm, d in zip(t_meas, data, strict=True)]
-    )
+    dist = np.array([max(float(np.interp(t_star, tm, d["r_m"])), radius) for tm, d in zip(t_meas, data, strict=True)])
     dist[int(np.argmin(t_arr))] = radius
     every = cfg.uavs
     v = np.array([u.speed_m_s for u in every])

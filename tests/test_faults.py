@@ -14,6 +14,8 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 from companion.core.law import LawConfig, LawState, Obs, hold_value, virtual_time
 from companion.io.peers import PeerLink
 from companion.io.zenoh_link import ZenohSettings
@@ -122,8 +124,35 @@ def test_a_split_of_the_ring_is_detected_and_logged() -> None:
 
 def test_clock_offsets_flag_peers_ahead_and_tolerate_latency() -> None:
     pl = link(1)
-    pl.clock_age_min = {2: 0.10, 5: -0.2, 3: 5.0}  # 100 ms latency; 5 is 0.2 s ahead; 3 far behind
+    pl.clock_age_min = {2: 0.10, 5: -0.2, 3: 5.0}  # one-way: 100 ms latency; 5 is 0.2 s ahead; 3 far behind
     assert pl.clock_offsets(0.05) == {5: -0.2, 3: 5.0}
+
+
+def test_two_way_clock_offset_separates_latency_from_offset() -> None:
+    from companion import protocol
+
+    one, two = link(1), link(2)
+    now = time.time()
+    # UAV 2's clock is 80 ms behind UAV 1's; the network takes 30 ms each way.
+    one._on_peer(
+        "companion/v1/m/peer/2",
+        protocol.encode_peer(protocol.PeerValue(2, 1, now - 0.03 - 0.08, now, "robust", "ready")),
+    )
+    age_12 = one.clock_age_min[2]  # 0.03 + 0.08
+    two.clock_age_min = {1: 0.03 - 0.08}
+    msg = protocol.decode_peer(
+        protocol.encode_peer(protocol.PeerValue(2, 2, now - 0.11, now, "robust", "ready", {1: two.clock_age_min[1]})), 2
+    )
+    assert msg.ages == {1: -0.05}
+    one._on_peer("companion/v1/m/peer/2", protocol.encode_peer(msg))
+    off = one.clock_offsets(0.05)
+    assert abs(off[2] - 0.08) < 5e-3 and abs(age_12 - 0.11) < 5e-3  # offset 80 ms, latency cancelled
+    assert one.clock_offsets(0.1) == {}  # within a 100 ms tolerance
+    pl = link(1)
+    pl.clock_age_min, pl.their_age_min = {2: 0.13}, {2: 0.13}  # 130 ms latency, no offset: fine
+    assert pl.clock_offsets(0.05) == {}
+    with pytest.raises(protocol.ProtocolError):
+        protocol.decode_peer(b'{"v":1,"id":2,"seq":3,"t":1,"val":1,"law":"robust","st":"ready","ages":{"x":1}}')
 
 
 def test_a_hovering_uav_raises_the_team_deadline_as_time_passes() -> None:

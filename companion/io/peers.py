@@ -42,6 +42,7 @@ class PeerLink:
     alive: set[int] = field(default_factory=set)
     events: list[tuple[float, str]] = field(default_factory=list)
     clock_age_min: dict[int, float] = field(default_factory=dict)  # uav id -> min(receive - stamp) [s]
+    their_age_min: dict[int, float] = field(default_factory=dict)  # uav id -> its min for our messages
     shimmed: Counter = field(default_factory=Counter)
 
     def __post_init__(self) -> None:
@@ -83,7 +84,10 @@ class PeerLink:
 
     def publish(self, value: float, law: str, state: str) -> None:
         self.seq += 1
-        msg = protocol.PeerValue(self.uav_id, self.seq, time.time(), float(value), law, state)
+        ages = None
+        if state == "ready":  # what the neighbours need for the two-way clock estimate
+            ages = {u: a for u, a in self.clock_age_min.items() if u in self.table.neighbours} or None
+        msg = protocol.PeerValue(self.uav_id, self.seq, time.time(), float(value), law, state, ages)
         self.pub.put(protocol.encode_peer(msg))
 
     def _through_shim(self, key: str, data: bytes) -> None:
@@ -110,6 +114,8 @@ class PeerLink:
         now = time.time()
         age = now - msg.stamp_s  # transit time plus the clock offset between us
         self.clock_age_min[sender] = min(age, self.clock_age_min.get(sender, age))
+        if msg.ages and self.uav_id in msg.ages:
+            self.their_age_min[sender] = msg.ages[self.uav_id]
         if msg.state == "ready" and sender not in self.ready:
             self.ready[sender] = msg.value
         prev = self.states.get(sender)
@@ -167,14 +173,22 @@ class PeerLink:
         self.part = part
 
     def clock_offsets(self, tolerance_s: float) -> dict[int, float]:
-        """Peers whose clock is off beyond what the team can take, from min(receive - send).
+        """Peers whose clock is off beyond what the team can take: uav id -> our clock minus theirs.
 
-        One-way ages mix transit time and clock offset. A negative age is unambiguous (the
-        peer's clock is ahead of ours by at least that much); a positive one is allowed up to the
-        peer timeout (latency). A peer ahead by more than ``tolerance_s`` is flagged here, and a
-        peer behind us sees us ahead, so one of the two always notices.
+        Two-way where the peer told us its figure for our messages: (a_ij - a_ji) / 2 with a the
+        smallest (receive - send) time each way, free of the transit time (as NTP). One-way
+        otherwise: a negative age is unambiguous (the peer is ahead of us at least that much),
+        a positive one is allowed up to the peer timeout (it may be latency).
         """
-        return {u: a for u, a in self.clock_age_min.items() if a < -tolerance_s or a > self.timeout_s}
+        out = {}
+        for u, a in self.clock_age_min.items():
+            if u in self.their_age_min:
+                off = 0.5 * (a - self.their_age_min[u])
+                if abs(off) > tolerance_s:
+                    out[u] = off
+            elif a < -tolerance_s or a > self.timeout_s:
+                out[u] = a
+        return out
 
     def neighbour_max(self, now_s: float) -> float:
         fresh = self.table.fresh(now_s)
