@@ -112,6 +112,10 @@ def cmd_fly(args: argparse.Namespace) -> int:
     )
     log_path = args.log.replace("{start}", time.strftime("%Y%m%d-%H%M%S")) if args.log else None
     opts = NodeOptions(cfg, args.uav, url, zs, log_path, args.pose, args.forward_mocap)
+    if args.fault_clock_offset:
+        from companion import clock
+
+        clock.set_offset(args.fault_clock_offset)
     if args.fault_stall:
         at_s, _, for_s = args.fault_stall.partition(":")
         opts.stall_at_s, opts.stall_for_s = float(at_s), float(for_s or 2.0)
@@ -304,6 +308,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--fault-stall", metavar="AT_S[:FOR_S]", help="fault injection (SITL): block the event loop FOR_S s at AT_S s"
     )
     f.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE")
+    f.add_argument(
+        "--fault-clock-offset", type=float, metavar="S", help="fault injection (SITL): this clock runs S seconds ahead"
+    )
     f.set_defaults(func=cmd_fly)
     r = sub.add_parser("replay", help="run missions end to end in SITL (fake PX4s + companion processes)")
     r.add_argument("configs", nargs="*", help=f"mission TOML files (default: the shipped {REPLAY_MISSION})")

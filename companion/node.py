@@ -35,6 +35,7 @@ from enum import StrEnum
 
 from mavsdk.asyncio.plugins.telemetry import FlightMode
 
+from companion import clock
 from companion.config import MissionConfig, law_config
 from companion.core.law import LawState, Obs, hold_value, step
 from companion.io.autopilot import Autopilot, Pose
@@ -139,7 +140,7 @@ class Node:
         self.events.append(text)
         log.warning("uav %s: %s", self.o.uav_id, text)
         if self.flog:
-            self.flog.event(time.time(), self.state.value, text)
+            self.flog.event(clock.now_s(), self.state.value, text)
 
     def goto(self, state: State, why: str) -> None:
         old, self.state = self.state, state
@@ -205,6 +206,26 @@ class Node:
         out.update({f"shim.{k}": v for k, v in self.peers.shimmed.items()})
         return dict(sorted(out.items()))
 
+    def _check_clocks(self) -> None:
+        """Refuse to start when this clock disagrees with most peers; name a lone peer that is off.
+
+        An offset is symmetric: both ends see it. The one that disagrees with half or more of the
+        peers it heard (a team of two: both) aborts; the others log it and fly on, and the odd
+        one's withdrawal takes it out of their consensus.
+        """
+        tol = self.o.cfg.flight.max_clock_offset_s
+        off = self.peers.clock_offsets(tol)
+        if not off:
+            return
+        worst = ", ".join(f"UAV {u}: {a:+.3f} s" for u, a in sorted(off.items()))
+        heard = len(self.peers.clock_age_min)
+        if 2 * len(off) >= max(1, heard):
+            raise Abort(
+                f"clock offset beyond flight.max_clock_offset_s = {tol} s ({worst}, ours minus theirs,"
+                f" {len(off)} of {heard} peers): synchronise the clocks (chrony)"
+            )
+        self.event(f"clock of {worst} off beyond {tol} s (the other {heard - len(off)} peers agree with us)")
+
     def _check_link(self) -> None:
         """Every tick of READY and FLY: a stop was asked for (signal), or the autopilot went quiet."""
         if self.stop_signal:
@@ -257,7 +278,7 @@ class Node:
     async def _ready(self) -> float:
         """Announce, wait for all, agree on a start epoch, be in offboard by then."""
         cfg = self.o.cfg
-        my_ready = time.time()
+        my_ready = clock.now_s()
         self.peers.ready[self.o.uav_id] = my_ready
         team = {u.id for u in cfg.uavs}
         period = 1.0 / cfg.control.rate_hz
@@ -277,13 +298,7 @@ class Node:
                 ready_seen_m = time.monotonic()
             if start_epoch is not None and not clock_checked and time.monotonic() - ready_seen_m > 0.5:
                 clock_checked = True  # half a second of two-way ready traffic, before offboard
-                off = self.peers.clock_offsets(cfg.flight.max_clock_offset_s)
-                if off:
-                    worst = ", ".join(f"UAV {u}: {a:+.3f} s" for u, a in sorted(off.items()))
-                    raise Abort(
-                        f"clock offset beyond flight.max_clock_offset_s = {cfg.flight.max_clock_offset_s} s"
-                        f" ({worst}, ours minus theirs): synchronise the clocks (chrony)"
-                    )
+                self._check_clocks()
             if start_epoch is not None:
                 await self._hover_setpoint()
                 streamed_since = streamed_since or time.monotonic()
@@ -301,7 +316,7 @@ class Node:
                         if tries >= cfg.flight.offboard_retries:
                             raise Abort("offboard refused by the autopilot") from None
                         next_try = time.monotonic() + 0.5
-                if time.time() >= start_epoch:
+                if clock.now_s() >= start_epoch:
                     if self.offboard_ack_m is None:
                         raise Abort("not in offboard at the start epoch")
                     return start_epoch
@@ -333,7 +348,7 @@ class Node:
         inside = False  # within the arrival radius at the last tick
         while True:
             tick_m = time.monotonic()
-            now = time.time()
+            now = clock.now_s()
             if self.watchdog.fired:
                 raise Abort("watchdog fired: the control loop stalled, Hold was commanded")
             self._check_link()

@@ -158,6 +158,13 @@ def catalogue(cfg: MissionConfig) -> dict[str, Fault]:
             must_log={3: ("offboard start refused",)},
         ),
         Fault(
+            "clock_offset",
+            "UAV 3's clock runs 0.2 s ahead: it refuses to start, its neighbours name it, the others fly",
+            Plan(fly_args={2: ("--fault-clock-offset", "0.2")}, may_leave=frozenset({2})),
+            leaves={3: "clock offset beyond"},
+            must_log={2: ("clock of UAV 3: -0.2",), 4: ("clock of UAV 3: -0.2",)},
+        ),
+        Fault(
             "mavlink_garbage",
             "400 malformed or misaddressed MAVLink datagrams into UAV 2's companion link",
             Plan(actions=(Action(2.0, "fake", 1, {"cmd": "garbage", "n": 400}),)),

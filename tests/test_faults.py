@@ -64,6 +64,7 @@ def test_the_fault_suite_survives_every_fault(tmp_path: Path) -> None:
             "loop_stall",
             "pilot_takeover",
             "offboard_refused",
+            "clock_offset",
             "mavlink_garbage",
             "hostile_peer",
         ]

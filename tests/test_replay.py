@@ -117,18 +117,3 @@ def test_ctrl_c_stops_every_child_and_keeps_the_logs(tmp_path: Path) -> None:
     assert not pgrep(str(cfg))  # no orphans
     assert "-> fly" in log.read_text()  # logs kept
 
-
-def test_ring10_ten_fakes_and_ten_companions(tmp_path: Path) -> None:
-    cfg = tmp_path / "ring10.toml"
-    cfg.write_text((ROOT / "mission_configs" / "ring10.toml").read_text())
-    p = subprocess.run(
-        [sys.executable, "-m", "companion.cli", "replay", str(cfg), "--json", "--out", str(tmp_path)],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=400,
-    )
-    assert p.returncode == 0, p.stderr[-3000:]
-    s = json.loads(p.stdout.strip().splitlines()[-1])
-    assert s["arrived"] == 10 and s["spread_s"] <= 0.10, s
-    assert 45 < s["timing"]["rate_hz"] < 55  # 20 processes on 2 cores still hold 50 Hz

@@ -15,7 +15,7 @@ import time
 from collections import Counter
 from concurrent.futures import ThreadPoolExecutor
 
-from companion import protocol
+from companion import clock, protocol
 from companion.core.frames import enu_to_ned, yaw_enu_to_ned
 from companion.io.autopilot import Pose
 from companion.io.zenoh_link import subscribe_to_loop
@@ -52,7 +52,7 @@ class MocapSource:
             return
         self.last_seq = p.seq
         self._v = self._velocity(p)
-        age = max(0.0, time.time() - p.stamp_s)
+        age = max(0.0, clock.now_s() - p.stamp_s)
         self.latest = Pose(p.x_m, p.y_m, p.z_m, p.yaw_rad, time.monotonic() - age, *self._v)
         if self._fwd is not None and time.monotonic() >= self._fwd_next:
             self._fwd_next = time.monotonic() + self._fwd_period

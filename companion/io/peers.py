@@ -13,11 +13,10 @@ from __future__ import annotations
 import asyncio
 import logging
 import random
-import time
 from collections import Counter
 from dataclasses import dataclass, field
 
-from companion import protocol
+from companion import clock, protocol
 from companion.core.consensus import NeighbourTable
 from companion.io.zenoh_link import ZenohSettings, open_session, subscribe_to_loop
 
@@ -87,7 +86,7 @@ class PeerLink:
         ages = None
         if state == "ready":  # what the neighbours need for the two-way clock estimate
             ages = {u: a for u, a in self.clock_age_min.items() if u in self.table.neighbours} or None
-        msg = protocol.PeerValue(self.uav_id, self.seq, time.time(), float(value), law, state, ages)
+        msg = protocol.PeerValue(self.uav_id, self.seq, clock.now_s(), float(value), law, state, ages)
         self.pub.put(protocol.encode_peer(msg))
 
     def _through_shim(self, key: str, data: bytes) -> None:
@@ -111,7 +110,7 @@ class PeerLink:
         if sender not in self.team:
             self.rejected["not_in_team"] += 1
             return
-        now = time.time()
+        now = clock.now_s()
         age = now - msg.stamp_s  # transit time plus the clock offset between us
         self.clock_age_min[sender] = min(age, self.clock_age_min.get(sender, age))
         if msg.ages and self.uav_id in msg.ages:
@@ -141,7 +140,7 @@ class PeerLink:
             return
         if "DELETE" in kind.upper():
             self.alive.discard(uid)
-            self.events.append((time.time(), f"peer {uid} liveliness lost"))
+            self.events.append((clock.now_s(), f"peer {uid} liveliness lost"))
             if uid in self.table.neighbours:
                 self.table.withdraw(uid)
             self._check_split()
@@ -168,7 +167,7 @@ class PeerLink:
         cut = sorted((self.alive & set(self.team)) - part)
         if part != self.part and cut:
             self.events.append(
-                (time.time(), f"team split: my part is {sorted(part)}, cut off from {cut} (alive, unreachable)")
+                (clock.now_s(), f"team split: my part is {sorted(part)}, cut off from {cut} (alive, unreachable)")
             )
         self.part = part
 
