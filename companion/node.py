@@ -336,8 +336,7 @@ class Node:
 
     async def _fly(self, start_epoch: float) -> None:
         cfg, u = self.o.cfg, self.uav
-        by_course = True  # steer the course (velocity direction), not the nose: a multicopter's lags it
-        lcfg = law_config(cfg, steer_by_course=by_course)
+        lcfg = law_config(cfg, steer_by_course=True)  # the course (velocity) lags the nose: steer it
         lstate = LawState()
         period = 1.0 / cfg.control.rate_hz
         radius = cfg.mission.arrival_radius_m
@@ -363,16 +362,7 @@ class Node:
                     raise Abort(f"pose lost (age {age:.2f} s)")
                 if held_since == tick_m:
                     self.event(f"pose stale (age {age:.2f} s): hovering in place, the team waits")
-                obs = Obs(
-                    pose.x_m,
-                    pose.y_m,
-                    pose.theta_rad,
-                    u.target_x_m,
-                    u.target_y_m,
-                    u.speed_m_s,
-                    u.max_yaw_rate_rad_s,
-                    now,
-                )
+                obs = self._obs(pose.x_m, pose.y_m, pose.theta_rad, now)
                 value, lstate = hold_value(obs, lstate, lcfg, lcfg.yaw_lag_s + period)
                 await self.ap.send_setpoint(0.0, 0.0, 0.0)
                 self.last_setpoint_m = time.monotonic()
@@ -387,10 +377,9 @@ class Node:
                 raise Abort(f"left the arena at ({pose.x_m:.2f}, {pose.y_m:.2f}, {pose.z_m:.2f})")
             if tick_m > t_limit:
                 raise Abort("no arrival within flight.max_flight_s")
-            theta = pose.course_rad(0.5 * u.speed_m_s) if by_course else pose.theta_rad
             # carry the pose to now along the measured velocity (age from above)
             x_now, y_now = pose.x_m + pose.vx_m_s * age, pose.y_m + pose.vy_m_s * age
-            obs = Obs(x_now, y_now, theta, u.target_x_m, u.target_y_m, u.speed_m_s, u.max_yaw_rate_rad_s, now)
+            obs = self._obs(x_now, y_now, pose.course_rad(0.5 * u.speed_m_s), now)
             while self.peers.events:  # peer joins, leaves, withdrawals: into the log
                 self.event(self.peers.events.pop(0)[1])
             nmax = self.peers.neighbour_max(now)
@@ -417,7 +406,7 @@ class Node:
                     self.state.value,
                     self.peers.table.ages(now),
                     tick_m - last_tick if last_tick else 0.0,
-                    tick_m - pose.received_s,
+                    age,
                     sent_m - pose.received_s,
                 )
             last_tick = tick_m
@@ -433,6 +422,10 @@ class Node:
             inside = r_now <= radius
             next_tick += period
             await asyncio.sleep(max(0.0, next_tick - time.monotonic()))
+
+    def _obs(self, x_m: float, y_m: float, theta_rad: float, now_s: float) -> Obs:
+        u = self.uav
+        return Obs(x_m, y_m, theta_rad, u.target_x_m, u.target_y_m, u.speed_m_s, u.max_yaw_rate_rad_s, now_s)
 
     def _check_mode(self, tick_m: float) -> FlightMode | None:
         """Offboard as expected, or a pilot took over: then stop commanding at once, never fight."""

@@ -23,8 +23,9 @@ from pathlib import Path
 import numpy as np
 
 from companion.config import MissionConfig, load
-from companion.core.metrics import crossing_time, spread
-from sitl.replay import Action, Plan, ReplayError, run_sitl
+from companion.core.metrics import spread
+from companion.io.plots import read_flight_log
+from sitl.replay import Action, Plan, ReplayError, first_entry, run_sitl
 
 AT_S = 4.0  # faults strike this long into the flight (of ~12 s)
 
@@ -201,14 +202,6 @@ def log_events(path: Path) -> list[tuple[float, str]]:
         return [(float(r["t_s"]), r["event"]) for r in csv.DictReader(f) if r["event"]]
 
 
-def _ticks(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    """(measurement time = tick time - pose age, r) of a log's FLY ticks."""
-    with path.open() as f:
-        rows = [r for r in csv.DictReader(f) if not r["event"] and r["state"] == "fly"]
-    t = np.array([float(r["t_s"]) - float(r["pose_age_s"]) for r in rows])
-    return t, np.array([float(r["r_m"]) for r in rows])
-
-
 def evaluate(fault: Fault, cfg: MissionConfig, out: Path, summary: dict | None, error: str | None) -> dict:
     """Check the fault's expectations against the flight logs; the suite's row for it."""
     checks: list[tuple[str, bool]] = []
@@ -244,10 +237,7 @@ def evaluate(fault: Fault, cfg: MissionConfig, out: Path, summary: dict | None, 
         if any(t is None for t in times):
             checks.append((f"part {list(part)} all arrive", False))
             continue
-        tracks = {i: _ticks(logs[i]) for i in part}  # the same measure as the replay's summary
-        entry = {i: crossing_time(*tracks[i], cfg.mission.arrival_radius_m) for i in part}
-        t_star = min(entry.values())
-        dist = [max(float(np.interp(t_star, *tracks[i])), cfg.mission.arrival_radius_m) for i in part]
+        _, dist = first_entry([read_flight_log(logs[i]) for i in part], cfg.mission.arrival_radius_m)
         _, s_s = spread(np.array(dist), np.array([by_id[i].speed_m_s for i in part]), cfg.mission.arrival_radius_m)
         part_rows.append({"part": list(part), "spread_s": s_s})
         checks.append(

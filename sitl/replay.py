@@ -267,6 +267,20 @@ def comparison(cfg: MissionConfig) -> list[dict]:
     return out
 
 
+def first_entry(data: list[dict], radius_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Each UAV's entry time into its arrival disc, and every distance at the first entry.
+
+    Measured: each logged r belongs to the pose's time (tick time - pose age); an entry is the
+    interpolated crossing of R, not the tick that noticed it (up to 20 ms later).
+    """
+    t_meas = [d["t_s"] - d["pose_age_s"] for d in data]
+    t_arr = np.array([crossing_time(tm, d["r_m"], radius_m) for tm, d in zip(t_meas, data, strict=True)])
+    t_star = float(t_arr.min())
+    dist = np.array([max(float(np.interp(t_star, tm, d["r_m"])), radius_m) for tm, d in zip(t_meas, data, strict=True)])
+    dist[int(np.argmin(t_arr))] = radius_m
+    return t_arr, dist
+
+
 def summarise(cfg: MissionConfig, logs: list[Path], out: Path, uavs: list | None = None) -> dict:
     """The same metrics as the kinematic simulator, from the flight logs (true = logged pose).
 
@@ -274,15 +288,9 @@ def summarise(cfg: MissionConfig, logs: list[Path], out: Path, uavs: list | None
     """
     data = [read_flight_log(p) for p in logs]
     team = list(uavs) if uavs is not None else list(cfg.uavs)
-    radius = cfg.mission.arrival_radius_m
     t0 = min(d["t_s"][0] for d in data)
-    # Measured: each logged r belongs to the pose's time (tick time - pose age); the arrival is
-    # the interpolated entry into the disc, not the tick that noticed it (up to 20 ms later).
-    t_meas = [d["t_s"] - d["pose_age_s"] for d in data]
-    t_arr = np.array([crossing_time(tm, d["r_m"], radius) for tm, d in zip(t_meas, data, strict=True)])
+    t_arr, dist = first_entry(data, cfg.mission.arrival_radius_m)
     t_star = float(t_arr.min())
-    dist = np.array([max(float(np.interp(t_star, tm, d["r_m"])), radius) for tm, d in zip(t_meas, data, strict=True)])
-    dist[int(np.argmin(t_arr))] = radius
     every = cfg.uavs
     v = np.array([u.speed_m_s for u in every])
     rho = np.array([u.rho_m for u in every])
