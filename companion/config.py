@@ -45,8 +45,9 @@ class Control:
     sync_leave_s: float = 0.05
     margin_s: float = 0.0
     count_tol_s: float = 0.25
-    lock_T_s: float = 0.5
-    lock_slack_s: float = 0.05  # robust: lock only when on time within this
+    lock_T_s: float = 1.5  # robust: commit to the team deadline when it is this close (0: off)
+    lock_slack_s: float = 0.05  # robust: ... unless late by more than this
+    home_T_s: float = 0.5  # robust: a committed UAV below this T flies the optimal path home
     pose_filter_s: float = 0.1
     raise_deadband_s: float = 0.02
     gap_tol_s: float = 0.05
@@ -283,6 +284,7 @@ def _validate(cfg: MissionConfig) -> None:
         "count_tol_s",
         "lock_T_s",
         "lock_slack_s",
+        "home_T_s",
         "pose_filter_s",
         "raise_deadband_s",
         "gap_tol_s",
@@ -484,6 +486,7 @@ def law_config(cfg: MissionConfig, steer_by_course: bool = False) -> LawConfig:
         count_tol_s=c.count_tol_s,
         lock_T_s=c.lock_T_s,
         lock_slack_s=c.lock_slack_s,
+        home_T_s=c.home_T_s,
         pose_filter_s=c.pose_filter_s,
         raise_deadband_s=c.raise_deadband_s,
         gap_tol_s=c.gap_tol_s,

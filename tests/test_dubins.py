@@ -11,6 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from companion.core.dubins import path_length_as
 from companion.dubins import bearing_for_length, in_region, length_gap, path_length
 from sitl.reference_dubins import relaxed_length
 
@@ -108,3 +109,18 @@ def test_inverse_vectorised_matches_scalar() -> None:
     vec = bearing_for_length(r, length, 1.0)
     for i in range(0, 500, 25):
         assert vec[i] == pytest.approx(bearing_for_length(float(r[i]), float(length[i]), 1.0), abs=1e-7)
+
+
+def test_length_on_the_flown_branch_is_continuous_across_the_d_boundary() -> None:
+    """Just inside D, CS continued is the arc 2 rho p (what a UAV still turning towards flies);
+    CC there is about 2 pi rho longer. Elsewhere it is L itself."""
+    rho = 1.0
+    for p in (0.3, 0.9, 1.4, 1.5707):
+        r = 2.0 * rho * math.sin(p) * (1.0 - 1e-4)  # a hair inside D
+        assert in_region(r, p, rho)
+        assert path_length_as(r, p, rho, False) == pytest.approx(2.0 * rho * p, abs=2e-3)
+        assert path_length_as(r, p, rho, True) == pytest.approx(path_length(r, p, rho))
+    rng = np.random.default_rng(3)
+    r, phi = rng.uniform(0.01, 5.0, 500), rng.uniform(-math.pi, math.pi, 500)
+    geo = in_region(r, phi, rho)
+    assert np.allclose(path_length_as(r, phi, rho, geo), path_length(r, phi, rho))

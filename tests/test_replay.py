@@ -25,18 +25,23 @@ def pgrep(pattern: str) -> list[str]:
     return p.stdout.split()
 
 
-def test_replay_table1_set1_in_sitl(tmp_path: Path) -> None:
-    cfg = tmp_path / "set1.toml"  # a private copy: its path tells this test's children apart
-    cfg.write_text((ROOT / "mission_configs" / "table1_set1.toml").read_text())
+def replay_json(*args: str, timeout_s: float) -> list[dict]:
+    """Run ``companion replay ... --json``; one summary object per mission."""
     p = subprocess.run(
-        [sys.executable, "-m", "companion.cli", "replay", str(cfg), "--json", "--out", str(tmp_path), *SITL],
+        [sys.executable, "-m", "companion.cli", "replay", *args, "--json"],
         cwd=ROOT,
         capture_output=True,
         text=True,
-        timeout=240,
+        timeout=timeout_s,
     )
-    assert p.returncode == 0, p.stderr[-2000:]
-    s = json.loads(p.stdout.strip().splitlines()[-1])
+    assert p.returncode == 0, p.stderr[-3000:]
+    return [json.loads(line) for line in p.stdout.strip().splitlines()]
+
+
+def test_replay_table1_set1_in_sitl(tmp_path: Path) -> None:
+    cfg = tmp_path / "set1.toml"  # a private copy: its path tells this test's children apart
+    cfg.write_text((ROOT / "mission_configs" / "table1_set1.toml").read_text())
+    (s,) = replay_json(str(cfg), "--out", str(tmp_path), *SITL, timeout_s=240)
     assert s["engine"] == "sitl" and s["arrived"] == 2 and s["ok"]
     assert abs(s["spread_m"]) <= 0.05 and s["ratio"] <= 1.05, s
     report = (tmp_path / "set1" / "report.md").read_text()
@@ -77,21 +82,25 @@ def test_sitl_paper_scenarios_arrive_together(tmp_path: Path) -> None:
     """Table I set 2, the four Sim-1 groups and Sim 3 in SITL: 5 fakes + 5 companions on 2 cores."""
     names = ["table1_set2", "sim1_group1", "sim1_group2", "sim1_group3", "sim1_group4", "sim3_avoidance"]
     configs = [str(ROOT / "mission_configs" / "sitl" / f"{n}.toml") for n in names]
-    p = subprocess.run(
-        [sys.executable, "-m", "companion.cli", "replay", *configs, "--json", "--out", str(tmp_path)],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        timeout=900,
-    )
-    assert p.returncode == 0, p.stderr[-3000:]
-    results = {s["mission"]: s for s in map(json.loads, p.stdout.strip().splitlines())}
+    results = {s["mission"]: s for s in replay_json(*configs, "--out", str(tmp_path), timeout_s=900)}
     assert sorted(results) == sorted(names)
     for name, s in results.items():
         assert s["arrived"] == s["n"] and s["spread_s"] <= 0.10, (name, s["spread_s"])
         assert s["timing"]["tick_error_p99_ms"] == s["timing"]["tick_error_p99_ms"]  # measured (not NaN)
     # Table I set 2 (the issue's figure): |r1 - r2| <= 0.05 m at the first arrival, ratio <= 1.05.
     assert abs(results["table1_set2"]["spread_m"]) <= 0.05 and results["table1_set2"]["ratio"] <= 1.05
+
+
+def test_ring10_ten_companions_on_two_cores_arrive_together(tmp_path: Path) -> None:
+    """10 fakes + 10 companions (20 processes on 2 cores, p99 tick error 4-20 ms): no loop.
+
+    The targets end inside twice the turning radius; before the commit on the shared deadline one
+    UAV's late raise took the whole team round a loop (ratio 2.7) or one UAV round alone.
+    """
+    (s,) = replay_json(str(ROOT / "mission_configs" / "ring10.toml"), "--out", str(tmp_path), timeout_s=300)
+    assert s["arrived"] == 10 and s["spread_s"] <= 0.10, s
+    assert s["ratio"] <= 1.3, s  # a loop costs 2 pi rho / v, about +6 s: ratio above 2
+    assert 45 < s["timing"]["rate_hz"] < 55
 
 
 def test_ctrl_c_stops_every_child_and_keeps_the_logs(tmp_path: Path) -> None:
@@ -116,4 +125,3 @@ def test_ctrl_c_stops_every_child_and_keeps_the_logs(tmp_path: Path) -> None:
     time.sleep(0.5)
     assert not pgrep(str(cfg))  # no orphans
     assert "-> fly" in log.read_text()  # logs kept
-

@@ -84,6 +84,20 @@ def path_length(r_m: Any, phi_rad: Any, rho_m: Any) -> Any:
     return xp.where(r > 0.0, length, 0.0)
 
 
+def path_length_as(r_m: Any, phi_rad: Any, rho_m: Any, inside: Any) -> Any:
+    """L on the branch a controller has chosen: CC where ``inside``, else CS (continued by its
+    arc 2 rho p just inside D; CC is not continuous across the boundary, CS is). A law with
+    hysteresis on entering D prices the path it flies, not the one the geometric test picks."""
+    xp = namespace(r_m, phi_rad, rho_m)
+    p = xp.abs(phi_rad)
+    if xp is scalar:
+        if r_m <= 0.0:
+            return 0.0
+        return _length_cc(r_m, p, rho_m, xp) if inside else _length_cs(r_m, p, rho_m, xp)
+    length = xp.where(inside, _length_cc(r_m, p, rho_m, xp), _length_cs(r_m, p, rho_m, xp))
+    return xp.where(r_m > 0.0, length, 0.0)
+
+
 def length_gap(r_m: Any, rho_m: Any) -> tuple[Any, Any]:
     """Schur gap (lo, hi) of path lengths no path from distance r can have; lo == hi if none."""
     xp = namespace(r_m, rho_m)

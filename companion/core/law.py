@@ -29,9 +29,14 @@ chatters and never arrives. Every crossing of the arrival radius counts as an ar
   feed-forward sigma * wbar * min(1, p_d / ramp) that equals omega* along that path. A UAV that is
   exactly on time flies the optimal path; one that is early opens its bearing; nothing toggles.
   The gain is capped for the sampled loop (k_eff <= 0.5 / dt).
-- *Hysteresis* on the turn side sigma near phi = 0 and on D membership (L jumps across D).
-- *Terminal lock.* Close to the end (T below ``lock_T_s``) and on time, a UAV freezes its
-  deadline: late rises can no longer throw it into a loop it cannot finish.
+- *Hysteresis* on the turn side sigma near phi = 0 and on D membership (L jumps across D); L is
+  priced on the branch flown (a UAV a hair inside D still turning towards sees its arc), and the
+  cliff guard holds there too: pricing CC while flying CS orbited the target at r = 2 rho.
+- *Terminal lock (commit).* Once the team deadline is less than ``lock_T_s`` away (and the UAV
+  is not late), it is frozen: the UAV no longer raises it nor follows rises, absorbs what early
+  slack its low branch allows but never loops, and below ``home_T_s`` flies the optimal path
+  home. The deadline is shared, so the whole team commits within a few ms: a late raise can no
+  longer take everyone round a loop, nor one UAV round a loop alone.
 - *The disc, not its centre.* An arrival is the entry into the radius R, R / v before the
   centre; the deadline is for that entry, so UAVs of different speeds enter R together.
 - *Fly-through.* A crossing counts as an arrival only when the UAV is due (deadline within
@@ -43,7 +48,15 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from typing import Any
 
-from companion.core.dubins import PI, bearing_for_length, heading_to_target, in_region, length_gap, path_length
+from companion.core.dubins import (
+    PI,
+    bearing_for_length,
+    heading_to_target,
+    in_region,
+    length_gap,
+    path_length,
+    path_length_as,
+)
 from companion.core.estimator import blend, gain
 from companion.core.kinematics import propagate
 from companion.core.xp import namespace, wrap_pi
@@ -66,9 +79,10 @@ class LawConfig:
     count_tol_s: float = 0.25  # robust: a crossing counts if the deadline is this close
     ff_ramp_rad: float = 0.05  # robust: feed-forward ramp width in bearing
     side_hyst_rad: float = 0.02  # robust: keep the turn side until |phi| exceeds this
-    region_hyst: float = 0.02  # robust: D hysteresis, fraction of rho
-    lock_T_s: float = 0.5  # robust: terminal lock below this T (0: off)
-    lock_slack_s: float = 0.05  # robust: ... when on time within this
+    region_hyst: float = 0.05  # robust: D hysteresis, fraction of rho (0.02 orbits at r = 2 rho under a 0.4 s lag)
+    lock_T_s: float = 1.5  # robust: commit to the deadline when it is this close (0: off)
+    lock_slack_s: float = 0.05  # robust: ... unless late by more than this
+    home_T_s: float = 0.5  # robust: a committed UAV below this T flies the optimal path home
     unlock_s: float = 1.0  # robust: a lock this far past its deadline (a miss) is released
     gap_tol_s: float = 0.05  # robust: arrive up to this early rather than loop past a Schur gap
     pose_filter_s: float = 0.1  # robust: complementary pose filter time constant (0: off)
@@ -191,7 +205,16 @@ def robust_step(obs: Obs, neighbour_max: Any, state: LawState, cfg: LawConfig) -
     y_p = ey + v * horizon * xp.sin(theta_m)
     r, phi = heading_to_target(x_p, y_p, theta_p, obs.xt_m, obs.yt_m)
     p = xp.abs(phi)
-    length = path_length(r, phi, rho)
+    # D membership with hysteresis (L jumps across its boundary). A UAV a hair inside D but
+    # still turning towards (entering the band) is priced on its arc, the continuation of CS,
+    # not on the CC loop the geometric test would pick (that mismatch was a livelock at r = 2 rho).
+    margin = r - 2.0 * rho * xp.sin(p)
+    band = cfg.region_hyst * rho
+    in_d = xp.where(state.in_d, margin < band, margin < -band)
+    length = path_length_as(r, phi, rho, xp.logical_and(in_d, margin < 0.0))
+    # On the low branch (target outside the turning circle, r < 2 rho) a path can be
+    # lengthened only up to 2 rho p_b; past that lies the Schur gap.
+    low = xp.logical_and(r < 2.0 * rho, xp.logical_not(in_d))
     # The arrival is the entry into the disc of radius R, R / v before the centre: aiming the
     # centre at the deadline makes UAVs of different speeds enter R (1/v_i - 1/v_j) apart.
     lead = cfg.arrival_radius_m
@@ -205,7 +228,8 @@ def robust_step(obs: Obs, neighbour_max: Any, state: LawState, cfg: LawConfig) -
     cand = xp.maximum(base, own_epoch)
     gap_lo, gap_hi = length_gap(r, rho)
     need = v * (cand - now - horizon) + lead
-    in_gap = xp.logical_and(xp.logical_and(length <= gap_lo, gap_lo + v * cfg.gap_tol_s < need), need < gap_hi)
+    top = xp.maximum(gap_lo, length)  # the longest low-branch path from here
+    in_gap = xp.logical_and(xp.logical_and(low, top + v * cfg.gap_tol_s < need), need < gap_hi)
     own_epoch = xp.where(in_gap, now + horizon + (gap_hi - lead) / v + 1e-6, own_epoch)
     # A locked UAV (see below) keeps its own epoch out of the team deadline: in the last
     # instants the coast prediction can pass the target and L jumps to ~2 pi rho. It unlocks
@@ -220,23 +244,23 @@ def robust_step(obs: Obs, neighbour_max: Any, state: LawState, cfg: LawConfig) -
 
     # Side of the target with hysteresis (phi ~ 0 must not flip the turn direction).
     side = xp.where(phi > cfg.side_hyst_rad, 1.0, xp.where(phi < -cfg.side_hyst_rad, -1.0, state.side))
-    # D membership with hysteresis (L jumps across its boundary).
-    margin = r - 2.0 * rho * xp.sin(p)
-    band = cfg.region_hyst * rho
-    in_d = xp.where(state.in_d, margin < band, margin < -band)
 
     need = v * (use - now - horizon - cfg.margin_s) + lead
-    # Locked: home on the target along the optimal path; a few ms of slack are not worth the
-    # bearing offsets that absorbing them takes at short range (they make it miss the disc).
-    need = xp.where(locked_prev, xp.minimum(need, length), need)
+    # Committed: never into the Schur gap (no loop: the team will not wait for it), and at the
+    # very end home along the optimal path; a few ms of slack are not worth the bearing offsets
+    # that absorbing them takes at short range (they make it miss the disc).
+    near = r < 2.0 * rho
+    need = xp.where(xp.logical_and(locked_prev, near), xp.minimum(need, gap_lo), need)
+    homing = xp.logical_and(locked_prev, length / v < cfg.home_T_s)
+    need = xp.where(homing, xp.minimum(need, length), need)
     l_pi = path_length(r, PI + 0.0 * r, rho)
     p_d = bearing_for_length(r, need, rho, state.p_guess, l_pi_m=l_pi)
     # Cliff guard: on the low branch with the bearing near p_b = asin(r / 2 rho), opening it
     # further drops the target inside the turning circle (L jumps by ~2 pi rho: a forced
     # loop). Never open the bearing there; arrive up to gap_tol_s early instead.
     p_b = xp.arcsin(xp.clip(r / (2.0 * rho), 0.0, 1.0))
-    cliff = xp.logical_and(xp.logical_and(r < 2.0 * rho, p_b - p < cfg.cliff_rad), need < gap_lo + v * cfg.gap_tol_s)
-    p_d = xp.where(xp.logical_and(cliff, p < 0.5 * PI), xp.minimum(p_d, p), p_d)
+    cliff = xp.logical_and(xp.logical_and(low, p_b - p < cfg.cliff_rad), need < top + v * cfg.gap_tol_s)
+    p_d = xp.where(xp.logical_and(cliff, p < PI - p_b), xp.minimum(p_d, p), p_d)  # not on the high branch
     reachable = need < l_pi
     ramp = xp.clip(p_d / cfg.ff_ramp_rad, 0.0, 1.0)
     omega_ff = xp.where(reachable, side * wbar * ramp, 0.0)
@@ -246,8 +270,10 @@ def robust_step(obs: Obs, neighbour_max: Any, state: LawState, cfg: LawConfig) -
     # Until a UAV has heard its team its deadline is only its own: no lock, no arrival. Once
     # heard, always: a team that later loses its peers still arrives.
     heard = xp.logical_or(xp.logical_or(neighbour_max > NEG_INF, not cfg.expect_peers), state.heard)
+    # Commit on the shared deadline (not on the own T) so that the team commits together; a
+    # late UAV first raises the deadline (it does, by the deadband, every tick) and commits then.
     lock_now = xp.logical_and(
-        xp.logical_and(length / v < cfg.lock_T_s, xp.abs(slack) < cfg.lock_slack_s),
+        xp.logical_and(use - now < cfg.lock_T_s, slack > -cfg.lock_slack_s) if cfg.lock_T_s > 0 else False,
         xp.logical_and(xp.logical_not(locked_prev), heard),
     )
     locked = xp.logical_or(locked_prev, lock_now)

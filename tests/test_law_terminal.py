@@ -1,0 +1,97 @@
+"""The robust law's end game: the commit (terminal lock) and no livelock on the D boundary.
+
+A UAV is flown in closed loop through the pure law and the unicycle model with a yaw-rate lag,
+against a neighbour deadline scripted by the test.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from companion.core.kinematics import propagate
+from companion.core.law import LawConfig, LawState, Obs, step, virtual_time
+
+EPOCH = 1000.0  # absolute clock of the scripted flights
+R_M = 0.05
+
+
+def _cfg(**kw) -> LawConfig:
+    return LawConfig(dt_s=0.02, yaw_lag_s=0.2, arrival_radius_m=R_M, **kw)
+
+
+def _fly(target_x_m: float, deadline_at, cfg: LawConfig, t_end_s: float = 14.0, wbar: float = 1.0):
+    """One UAV from the origin heading +x at 1 m/s; returns (entry time, path length, max value)."""
+    x = y = th = w_act = t = path = 0.0
+    st = LawState()
+    top = -math.inf
+    while t < t_end_s:
+        obs = Obs(x, y, th, target_x_m, 0.0, 1.0, wbar, EPOCH + t)
+        w, value, st, counts = step(obs, deadline_at(t), st, cfg)
+        top = max(top, value - EPOCH)
+        for _ in range(20):  # 1 ms integration of the 20 ms command
+            x, y, th, w_act = propagate(x, y, th, 0.001, w, w_act, 0.001, cfg.yaw_lag_s)
+            path += 0.001
+            t += 0.001
+            if counts and math.hypot(target_x_m - x, y) <= R_M:
+                return t, path, top
+    return None, path, top
+
+
+def test_committed_uav_ignores_a_late_raise_and_arrives_on_the_committed_deadline() -> None:
+    deadline = EPOCH + 3.0 - R_M + 0.02  # on time (2 cm of slack) for a 3 m straight flight
+    # 1 s before the deadline a neighbour raises it by 4 s (someone must loop): too late to follow
+    arrive, path, top = _fly(3.0, lambda t: deadline + (4.0 if t > 2.0 else 0.0), _cfg())
+    assert arrive is not None and abs(arrive - (deadline - EPOCH)) < 0.03
+    assert path < 3.1  # no loop
+    assert top > deadline - EPOCH + 3.9  # it still relays the raise to its other neighbours
+    # The same raise 3 s before the deadline is followed: the team waits for the one that loops.
+    long_deadline = EPOCH + 6.0 - R_M
+    arrive, path, _ = _fly(6.0, lambda t: long_deadline + (1.0 if t > 3.0 else 0.0), _cfg())
+    assert arrive is not None and abs(arrive - (long_deadline + 1.0 - EPOCH)) < 0.05
+
+
+def test_early_at_commit_arrives_early_rather_than_loop_alone() -> None:
+    # 1.6 m to go (inside 2 rho) and 0.1 s early: the lag leaves too little turn to absorb it.
+    deadline = EPOCH + 1.6 - R_M + 0.1
+    arrive, path, top = _fly(1.6, lambda t: deadline, _cfg())
+    assert arrive is not None and -0.1 <= arrive - (deadline - EPOCH) <= 0.0
+    assert path < 2.0 and top <= deadline - EPOCH + 1e-9  # no loop, and no raise for the team
+    # Without the commit the same UAV raises the deadline past the Schur gap and flies a loop.
+    arrive, path, top = _fly(1.6, lambda t: deadline, _cfg(lock_T_s=0.5))
+    assert path > 5.0 and top > deadline - EPOCH + 4.0
+
+
+def test_no_livelock_on_the_d_boundary_under_random_deadline_raises() -> None:
+    """Random starts, and a neighbour deadline raised once at a random time: all arrive.
+
+    The law used to orbit the target at r = 2 rho for ever (phi = pi / 2, the two edges of
+    the Schur gap meeting): it priced the path with the CC branch while flying the CS arc.
+    """
+    n = 300
+    for lag_s, seed in ((0.2, 1), (0.4, 2)):
+        rng = np.random.default_rng(seed)
+        v = np.ones(n)
+        wbar = rng.uniform(0.6, 1.5, n)
+        rho = v / wbar
+        r0 = rng.uniform(0.5, 4.0, n) * rho
+        ph0 = rng.uniform(-math.pi, math.pi, n)
+        xt, yt = r0 * np.cos(ph0), r0 * np.sin(ph0)
+        t0 = virtual_time(r0, ph0, v, wbar)
+        raise_at = rng.uniform(0.0, 1.0, n) * t0
+        raise_by = rng.choice([0.0, 0.05, 0.1, 0.2, 0.5, 1.0], n)
+        base = EPOCH + t0 + 0.3
+        cfg = LawConfig(dt_s=0.02, yaw_lag_s=lag_s, arrival_radius_m=R_M)
+        st = LawState.initial(n)
+        x, y, th, w_act = np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)
+        arrived = np.zeros(n, bool)
+        t = 0.0
+        while t < 25.0 and not arrived.all():
+            nmax = base + np.where(t >= raise_at, raise_by, 0.0)
+            w, _, st, counts = step(Obs(x, y, th, xt, yt, v, wbar, EPOCH + t), nmax, st, cfg)
+            for _ in range(4):  # 5 ms integration
+                x, y, th, w_act = propagate(x, y, th, v * 0.005, w, w_act, 0.005, lag_s)
+                t += 0.005
+                arrived |= counts & (np.hypot(xt - x, yt - y) <= R_M)
+        assert arrived.all(), f"lag {lag_s}: {np.count_nonzero(~arrived)} of {n} never arrive"
