@@ -130,6 +130,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
 
 def cmd_faults(args: argparse.Namespace) -> int:
     from sitl.faults import catalogue, run_fault, summary_md, to_json
+    from sitl.progress import ProgressView
 
     if len(args.configs) > 1:
         print("companion replay --faults: one mission at most (default: the shipped sitl/ring5.toml)", file=sys.stderr)
@@ -148,13 +149,11 @@ def cmd_faults(args: argparse.Namespace) -> int:
     rows = []
     for name in names:
         print(f"fault {name}: {known[name].what}", file=say, flush=True)
-        row = run_fault(
-            name,
-            config,
-            args.set or [],
-            Path(args.out) / name,
-            on_tick=lambda line: print(f"  {line}", file=say, flush=True),
-        )
+        view = ProgressView(say, f"fault {name}")
+        try:
+            row = run_fault(name, config, args.set or [], Path(args.out) / name, view)
+        finally:
+            view.close()
         rows.append(row)
         print(to_json(row) if args.json else f"  -> {'survived' if row['survived'] else 'NOT survived'}", flush=True)
     table = summary_md(rows)
@@ -183,6 +182,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 def _replay(args: argparse.Namespace) -> int:
     from sitl.kinematic import run
+    from sitl.progress import ProgressView
     from sitl.replay import ReplayError, run_sitl
 
     configs = args.configs or [resolve_config(None, REPLAY_MISSION)]
@@ -193,16 +193,15 @@ def _replay(args: argparse.Namespace) -> int:
         if args.engine == "kinematic":
             s = run(load(config, args.set or []), record=False).summary
         else:
+            view = ProgressView(sys.stderr if args.json else sys.stdout, f"replay {name}")
             try:
-                s = run_sitl(
-                    config,
-                    args.set or [],
-                    out,
-                    on_tick=lambda line: print(f"  {line}", file=sys.stderr if args.json else sys.stdout, flush=True),
-                )
+                s = run_sitl(config, args.set or [], out, view)
             except ReplayError as exc:
+                view.close()
                 print(f"companion replay: {name}: FAILED: {exc}", file=sys.stderr)
                 return 1
+            finally:
+                view.close()
         rows.append(s)
         rc = max(rc, 0 if s["ok"] else 1)
         if args.json:

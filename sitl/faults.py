@@ -25,6 +25,7 @@ import numpy as np
 from companion.config import MissionConfig, load
 from companion.core.metrics import spread
 from companion.io.plots import read_flight_log
+from sitl.progress import ProgressView
 from sitl.replay import Action, Plan, ReplayError, first_entry, run_sitl
 
 AT_S = 4.0  # faults strike this long into the flight (of ~12 s)
@@ -297,13 +298,13 @@ def _team_waited(uav: int, events: dict, logs: dict) -> list[tuple[str, bool]]:
     return out
 
 
-def run_fault(name: str, config: str, sets: list[str], out: Path, on_tick=None) -> dict:
+def run_fault(name: str, config: str, sets: list[str], out: Path, view: ProgressView | None = None) -> dict:
     cfg = load(config, sets)
     fault = catalogue(cfg)[name]
     all_sets = [*sets, *fault.sets]
     summary, error = None, None
     try:
-        summary = run_sitl(config, all_sets, out, on_tick, fault.plan)
+        summary = run_sitl(config, all_sets, out, view, fault.plan)
     except ReplayError as exc:
         error = str(exc)
     row = evaluate(fault, load(config, all_sets), out, summary, error)

@@ -22,6 +22,7 @@ from companion.config import MissionConfig, load
 from companion.core.dubins import heading_to_target, path_length
 from companion.core.metrics import crossing_time, lower_bound, spread
 from companion.io.plots import plot_flight_logs, read_flight_log
+from sitl.progress import ProgressView, read_progress
 
 CONTROL_PORT_BASE = 14620  # fake instance i takes fault commands on UDP 127.0.0.1:14620+i
 
@@ -81,28 +82,9 @@ def _stop(procs: list[subprocess.Popen]) -> None:
             p.wait(5)
 
 
-def progress_line(cfg: MissionConfig, out: Path) -> str:
-    """Per UAV: lifecycle state, r, T_i, from the last row of its flight log."""
-    import csv
-
-    parts = []
-    for u in cfg.uavs:
-        path = out / f"uav{u.id}.csv"
-        state, r, T = "start", "-", "-"
-        if path.exists():
-            with path.open() as f:
-                rows = list(csv.DictReader(f))
-            if rows:
-                last = rows[-1]
-                state = last["state"] or state
-                ticks = [x for x in rows if x["r_m"]]
-                if ticks:
-                    r, T = f"{float(ticks[-1]['r_m']):.2f}", f"{float(ticks[-1]['T_s']):.2f}"
-        parts.append(f"{u.id}:{state} r={r} T={T}")
-    return " | ".join(parts)
-
-
-def run_sitl(config: str, sets: list[str], out: Path, on_tick=None, plan: Plan | None = None) -> dict:
+def run_sitl(
+    config: str, sets: list[str], out: Path, view: ProgressView | None = None, plan: Plan | None = None
+) -> dict:
     """Fly ``config`` in SITL; return the summary of ``companion sim --json`` with engine 'sitl'.
 
     With a fault ``plan`` the UAVs in ``plan.may_leave`` may end without arriving (the summary
@@ -176,12 +158,12 @@ def run_sitl(config: str, sets: list[str], out: Path, on_tick=None, plan: Plan |
             while pending and t_fly is not None and time.monotonic() - t_fly >= pending[0].at_s:
                 a = pending.pop(0)
                 done.append({"at_s": a.at_s, "wall_s": time.time(), "kind": a.kind, "index": a.index})
-                threads += _act(a, flies, on_tick)
+                threads += _act(a, flies, view.note if view else None)
             if time.monotonic() > limit:
                 raise ReplayError("the flight did not finish in time")
-            if on_tick and time.monotonic() >= next_progress:
+            if view and time.monotonic() >= next_progress:
                 next_progress = time.monotonic() + 1.0
-                on_tick(progress_line(cfg, out))
+                view.update(read_progress(cfg, out))
             time.sleep(0.2)
         bad = [names[p.pid] for i, p in enumerate(flies) if p.returncode != 0 and i not in plan.may_leave]
         if bad:
