@@ -193,6 +193,30 @@ class MissionConfig:
     def neighbours(self, index: int) -> list[int]:
         return sorted({b if a == index else a for a, b in self.edge_list() if index in (a, b)})
 
+    def diameter(self) -> int:
+        """Hops a value needs to reach every UAV of its part of the graph (the longest shortest path)."""
+        adj: dict[int, set[int]] = {i: set() for i in range(self.n)}
+        for a, b in self.edge_list():
+            adj[a].add(b)
+            adj[b].add(a)
+        longest = 0
+        for start in range(self.n):
+            hops, frontier, seen = 0, {start}, {start}
+            while frontier:
+                frontier = {j for i in frontier for j in adj[i]} - seen
+                seen |= frontier
+                hops += bool(frontier)
+            longest = max(longest, hops)
+        return longest
+
+    def consensus_time_s(self) -> float:
+        """A bound on how long the max-consensus takes to reach everyone: diameter x hop time,
+        a hop being the link delay and jitter plus two control periods, stretched by the loss."""
+        k = self.comms
+        period = 1.0 / self.control.rate_hz if self.control.rate_hz > 0 else self.sim.dt_s
+        hop = (k.delay_s + k.jitter_s + 2.0 * period) / max(1.0 - k.loss, 0.1)
+        return self.diameter() * hop
+
 
 # ---- parsing -------------------------------------------------------------------------------
 
@@ -487,6 +511,7 @@ def law_config(cfg: MissionConfig, steer_by_course: bool = False) -> LawConfig:
         lock_T_s=c.lock_T_s,
         lock_slack_s=c.lock_slack_s,
         home_T_s=c.home_T_s,
+        settle_s=cfg.consensus_time_s(),
         pose_filter_s=c.pose_filter_s,
         raise_deadband_s=c.raise_deadband_s,
         gap_tol_s=c.gap_tol_s,

@@ -95,3 +95,28 @@ def test_no_livelock_on_the_d_boundary_under_random_deadline_raises() -> None:
                 t += 0.005
                 arrived |= counts & (np.hypot(xt - x, yt - y) <= R_M)
         assert arrived.all(), f"lag {lag_s}: {np.count_nonzero(~arrived)} of {n} never arrive"
+
+
+def test_short_range_uavs_wait_for_the_far_end_of_the_graph_before_committing(tmp_path) -> None:
+    """Chain 1-2-...-6, 0.1 s links with loss: UAVs 1-3 are 1.3 s from their targets, UAV 6 is
+    5 s away. UAV 1 hears UAV 2's deadline (1.3 s out) first; committing to it then, before
+    UAV 6's reaches it over five hops, left UAVs 1-3 arriving 3.7 s before the others."""
+    from companion.config import load
+    from sitl.kinematic import run
+
+    head = (
+        '[mission]\nname = "chain6"\narrival_radius_m = 0.05\n[control]\nrate_hz = 50.0\n'
+        '[comms]\ngraph = "chain"\ndelay_s = 0.1\njitter_s = 0.02\nloss = 0.3\n'
+        "[vehicle]\nyaw_rate_lag_s = 0.2\nvelocity_lag_s = 0.2\n"
+    )
+    uavs = "".join(
+        f"[[uav]]\nid = {i + 1}\nx_m = 0.0\ny_m = {3.0 * i}\ntheta_rad = 0.0\nspeed_m_s = 1.0\n"
+        f"max_yaw_rate_rad_s = 1.0\ntarget_x_m = {d}\ntarget_y_m = {3.0 * i}\n"
+        for i, d in enumerate([1.3, 1.3, 1.3, 3.0, 4.0, 5.0])
+    )
+    path = tmp_path / "chain6.toml"
+    path.write_text(head + uavs)
+    cfg = load(path)
+    assert cfg.diameter() == 5 and 1.0 < cfg.consensus_time_s() < 1.3
+    s = run(cfg, record=False).summary
+    assert s["arrived"] == 6 and s["spread_s"] <= 0.1, s

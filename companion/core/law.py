@@ -36,7 +36,9 @@ chatters and never arrives. Every crossing of the arrival radius counts as an ar
   is not late), it is frozen: the UAV no longer raises it nor follows rises, absorbs what early
   slack its low branch allows but never loops, and below ``home_T_s`` flies the optimal path
   home. The deadline is shared, so the whole team commits within a few ms: a late raise can no
-  longer take everyone round a loop, nor one UAV round a loop alone.
+  longer take everyone round a loop, nor one UAV round a loop alone. Never sooner than
+  ``settle_s`` after first hearing the team (the consensus time of the graph, from the config):
+  the max from the far end must have arrived.
 - *The disc, not its centre.* An arrival is the entry into the radius R, R / v before the
   centre; the deadline is for that entry, so UAVs of different speeds enter R together.
 - *Fly-through.* A crossing counts as an arrival only when the UAV is due (deadline within
@@ -83,6 +85,7 @@ class LawConfig:
     lock_T_s: float = 1.5  # robust: commit to the deadline when it is this close (0: off)
     lock_slack_s: float = 0.05  # robust: ... unless late by more than this
     home_T_s: float = 0.5  # robust: a committed UAV below this T flies the optimal path home
+    settle_s: float = 0.0  # robust: no commit until this long after first hearing the team
     unlock_s: float = 1.0  # robust: a lock this far past its deadline (a miss) is released
     gap_tol_s: float = 0.05  # robust: arrive up to this early rather than loop past a Schur gap
     pose_filter_s: float = 0.1  # robust: complementary pose filter time constant (0: off)
@@ -115,6 +118,7 @@ class LawState:
     deadline_s: Any = NEG_INF
     locked: Any = False
     heard: Any = False  # has ever heard a neighbour
+    heard_s: Any = float("inf")  # ... since this epoch
     lock_deadline_s: Any = NEG_INF
     omega_act: Any = 0.0  # modelled yaw rate of the vehicle at the last tick
     omega_cmd: Any = 0.0  # command sent at the last tick
@@ -136,6 +140,7 @@ class LawState:
             deadline_s=np.full(n, NEG_INF),
             locked=np.zeros(n, bool),
             heard=np.zeros(n, bool),
+            heard_s=np.full(n, np.inf),
             lock_deadline_s=np.full(n, NEG_INF),
             omega_act=np.zeros(n),
             omega_cmd=np.zeros(n),
@@ -270,11 +275,15 @@ def robust_step(obs: Obs, neighbour_max: Any, state: LawState, cfg: LawConfig) -
     # Until a UAV has heard its team its deadline is only its own: no lock, no arrival. Once
     # heard, always: a team that later loses its peers still arrives.
     heard = xp.logical_or(xp.logical_or(neighbour_max > NEG_INF, not cfg.expect_peers), state.heard)
+    heard_s = xp.where(xp.logical_and(heard, state.heard_s == float("inf")), now, state.heard_s)
     # Commit on the shared deadline (not on the own T) so that the team commits together; a
     # late UAV first raises the deadline (it does, by the deadband, every tick) and commits then.
+    # Never before the consensus has had time to bring the max from the far end of the graph
+    # (two short-range UAVs would otherwise commit to their own deadline and arrive alone).
+    settled = now - heard_s >= cfg.settle_s
     lock_now = xp.logical_and(
         xp.logical_and(use - now < cfg.lock_T_s, slack > -cfg.lock_slack_s) if cfg.lock_T_s > 0 else False,
-        xp.logical_and(xp.logical_not(locked_prev), heard),
+        xp.logical_and(xp.logical_and(xp.logical_not(locked_prev), heard), settled),
     )
     locked = xp.logical_or(locked_prev, lock_now)
     lock_deadline = xp.where(lock_now, use, state.lock_deadline_s)
@@ -286,6 +295,7 @@ def robust_step(obs: Obs, neighbour_max: Any, state: LawState, cfg: LawConfig) -
         deadline_s=deadline,
         locked=locked,
         heard=heard,
+        heard_s=heard_s,
         lock_deadline_s=lock_deadline,
         omega_act=w_a,
         omega_cmd=omega,
