@@ -58,7 +58,8 @@ def read_progress(cfg: MissionConfig, out: Path) -> list[UavProgress]:
                 r = T = None
                 if ticks:
                     r, T = float(ticks[-1]["r_m"]), float(ticks[-1]["T_s"])
-                item = UavProgress(u.id, last.get("state") or "start", r, T, last.get("flight_mode") or "")
+                mode = next((x["flight_mode"] for x in reversed(tail) if x.get("flight_mode")), "")
+                item = UavProgress(u.id, last.get("state") or "start", r, T, mode)
         rows.append(item)
     return rows
 

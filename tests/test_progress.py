@@ -20,7 +20,7 @@ def test_progress_reads_the_newest_complete_tick_from_the_tail(tmp_path: Path) -
     cfg = load(ROOT / "mission_configs" / "table1_set1.toml")
     big = HEADER + "".join(_row(i * 0.02, f"{9 - i * 0.001:.3f}", f"{9 - i * 0.001:.3f}") for i in range(2000))
     assert len(big) > 3 * TAIL_BYTES  # only the tail is read
-    big += _row(41.0, "", "", "fly", "peer 2 joined")  # an event row: no r, state still known
+    big += _row(41.0, "", "", "fly", "peer 2 joined").replace("OFFBOARD", "")  # an event row: no r, no mode
     big += "41.02,1,2,1,0,0.7"  # half written by the companion at this instant
     (tmp_path / "uav1.csv").write_text(big)
     rows = read_progress(cfg, tmp_path)
