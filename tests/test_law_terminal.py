@@ -120,3 +120,21 @@ def test_short_range_uavs_wait_for_the_far_end_of_the_graph_before_committing(tm
     assert cfg.diameter() == 5 and 1.0 < cfg.consensus_time_s() < 1.3
     s = run(cfg, record=False).summary
     assert s["arrived"] == 6 and s["spread_s"] <= 0.1, s
+
+
+def test_a_loop_sized_raise_too_close_to_the_commit_commits_instead() -> None:
+    """1 m from the target (inside 2 rho) and far too early: only a loop loses the time. Raised
+    1.55 s before the deadline (commit at 1.5 s, 0.1 s to cross the graph) the raise would reach
+    some UAVs after they committed: in SITL one of five arrived 5.5 s before the others."""
+    cfg = _cfg(settle_s=0.1)
+    now = EPOCH
+
+    def one_tick(deadline_s: float):
+        st = LawState(heard=True, heard_s=now - 5.0, deadline_s=deadline_s)
+        obs = Obs(0.0, 0.0, 0.0, 1.0, 0.0, 1.0, 1.0, now)
+        _, value, st, _ = step(obs, deadline_s, st, cfg)
+        return value, bool(st.locked)
+
+    assert one_tick(now + 1.55) == (now + 1.55, True)  # commits early, arrives early alone-free
+    value, locked = one_tick(now + 1.8)  # in time for the team to follow: raise past the gap
+    assert value > now + 5.0 and not locked

@@ -38,7 +38,9 @@ chatters and never arrives. Every crossing of the arrival radius counts as an ar
   home. The deadline is shared, so the whole team commits within a few ms: a late raise can no
   longer take everyone round a loop, nor one UAV round a loop alone. Never sooner than
   ``settle_s`` after first hearing the team (the consensus time of the graph, from the config):
-  the max from the far end must have arrived.
+  the max from the far end must have arrived. Symmetrically, a loop-sized raise less than
+  ``lock_T_s + settle_s`` before the deadline would reach part of the team after it committed:
+  the UAV commits instead.
 - *The disc, not its centre.* An arrival is the entry into the radius R, R / v before the
   centre; the deadline is for that entry, so UAVs of different speeds enter R together.
 - *Fly-through.* A crossing counts as an arrival only when the UAV is due (deadline within
@@ -235,6 +237,12 @@ def robust_step(obs: Obs, neighbour_max: Any, state: LawState, cfg: LawConfig) -
     need = v * (cand - now - horizon) + lead
     top = xp.maximum(gap_lo, length)  # the longest low-branch path from here
     in_gap = xp.logical_and(xp.logical_and(low, top + v * cfg.gap_tol_s < need), need < gap_hi)
+    # A loop-sized raise must reach the whole team before anyone commits (it takes up to
+    # settle_s to cross the graph): closer to the commit than that, part of the team would
+    # arrive and the rest loop. Too late to take the team round: commit now instead.
+    window = cfg.lock_T_s + cfg.settle_s + 2.0 * dt if cfg.lock_T_s > 0 else float("-inf")
+    gap_too_late = xp.logical_and(xp.logical_and(in_gap, state.heard), base - now < window)
+    in_gap = xp.logical_and(in_gap, xp.logical_not(gap_too_late))
     own_epoch = xp.where(in_gap, now + horizon + (gap_hi - lead) / v + 1e-6, own_epoch)
     # A locked UAV (see below) keeps its own epoch out of the team deadline: in the last
     # instants the coast prediction can pass the target and L jumps to ~2 pi rho. It unlocks
@@ -281,8 +289,9 @@ def robust_step(obs: Obs, neighbour_max: Any, state: LawState, cfg: LawConfig) -
     # Never before the consensus has had time to bring the max from the far end of the graph
     # (two short-range UAVs would otherwise commit to their own deadline and arrive alone).
     settled = now - heard_s >= cfg.settle_s
+    due = xp.logical_and(use - now < cfg.lock_T_s, slack > -cfg.lock_slack_s) if cfg.lock_T_s > 0 else False
     lock_now = xp.logical_and(
-        xp.logical_and(use - now < cfg.lock_T_s, slack > -cfg.lock_slack_s) if cfg.lock_T_s > 0 else False,
+        xp.logical_or(due, gap_too_late),
         xp.logical_and(xp.logical_and(xp.logical_not(locked_prev), heard), settled),
     )
     locked = xp.logical_or(locked_prev, lock_now)
