@@ -130,7 +130,7 @@ def test_a_loop_sized_raise_too_close_to_the_commit_commits_instead() -> None:
     now = EPOCH
 
     def one_tick(deadline_s: float):
-        st = LawState(heard=True, heard_s=now - 5.0, deadline_s=deadline_s)
+        st = LawState(heard_s=now - 5.0, deadline_s=deadline_s)
         obs = Obs(0.0, 0.0, 0.0, 1.0, 0.0, 1.0, 1.0, now)
         _, value, st, _ = step(obs, deadline_s, st, cfg)
         return value, bool(st.locked)

@@ -72,16 +72,8 @@ def _length_cc(r: Any, p: Any, rho: Any, xp: Any) -> Any:
 def path_length(r_m: Any, phi_rad: Any, rho_m: Any) -> Any:
     """Relaxed Dubins length L(r, phi; rho) in metres (paper eqs. 17-18, corrected)."""
     xp = namespace(r_m, phi_rad, rho_m)
-    r = xp.asarray(r_m)
-    p = xp.abs(xp.asarray(phi_rad))
-    rho = xp.asarray(rho_m)
-    inside = r < 2.0 * rho * xp.sin(p)
-    if xp is scalar:  # one branch only: half the work on the companion's hot path
-        if r <= 0.0:
-            return 0.0
-        return _length_cc(r, p, rho, xp) if inside else _length_cs(r, p, rho, xp)
-    length = xp.where(inside, _length_cc(r, p, rho, xp), _length_cs(r, p, rho, xp))
-    return xp.where(r > 0.0, length, 0.0)
+    r, phi, rho = xp.asarray(r_m), xp.asarray(phi_rad), xp.asarray(rho_m)
+    return path_length_as(r, phi, rho, in_region(r, phi, rho))
 
 
 def path_length_as(r_m: Any, phi_rad: Any, rho_m: Any, inside: Any) -> Any:
@@ -90,7 +82,7 @@ def path_length_as(r_m: Any, phi_rad: Any, rho_m: Any, inside: Any) -> Any:
     hysteresis on entering D prices the path it flies, not the one the geometric test picks."""
     xp = namespace(r_m, phi_rad, rho_m)
     p = xp.abs(phi_rad)
-    if xp is scalar:
+    if xp is scalar:  # one branch only: half the work on the companion's hot path
         if r_m <= 0.0:
             return 0.0
         return _length_cc(r_m, p, rho_m, xp) if inside else _length_cs(r_m, p, rho_m, xp)

@@ -119,8 +119,7 @@ class LawState:
     in_d: Any = False
     deadline_s: Any = NEG_INF
     locked: Any = False
-    heard: Any = False  # has ever heard a neighbour
-    heard_s: Any = float("inf")  # ... since this epoch
+    heard_s: Any = float("inf")  # epoch it first heard a neighbour (inf: not yet)
     lock_deadline_s: Any = NEG_INF
     omega_act: Any = 0.0  # modelled yaw rate of the vehicle at the last tick
     omega_cmd: Any = 0.0  # command sent at the last tick
@@ -141,7 +140,6 @@ class LawState:
             in_d=np.zeros(n, bool),
             deadline_s=np.full(n, NEG_INF),
             locked=np.zeros(n, bool),
-            heard=np.zeros(n, bool),
             heard_s=np.full(n, np.inf),
             lock_deadline_s=np.full(n, NEG_INF),
             omega_act=np.zeros(n),
@@ -221,7 +219,8 @@ def robust_step(obs: Obs, neighbour_max: Any, state: LawState, cfg: LawConfig) -
     length = path_length_as(r, phi, rho, xp.logical_and(in_d, margin < 0.0))
     # On the low branch (target outside the turning circle, r < 2 rho) a path can be
     # lengthened only up to 2 rho p_b; past that lies the Schur gap.
-    low = xp.logical_and(r < 2.0 * rho, xp.logical_not(in_d))
+    near = r < 2.0 * rho
+    low = xp.logical_and(near, xp.logical_not(in_d))
     # The arrival is the entry into the disc of radius R, R / v before the centre: aiming the
     # centre at the deadline makes UAVs of different speeds enter R (1/v_i - 1/v_j) apart.
     lead = cfg.arrival_radius_m
@@ -241,7 +240,8 @@ def robust_step(obs: Obs, neighbour_max: Any, state: LawState, cfg: LawConfig) -
     # settle_s to cross the graph): closer to the commit than that, part of the team would
     # arrive and the rest loop. Too late to take the team round: commit now instead.
     window = cfg.lock_T_s + cfg.settle_s + 2.0 * dt if cfg.lock_T_s > 0 else float("-inf")
-    gap_too_late = xp.logical_and(xp.logical_and(in_gap, state.heard), base - now < window)
+    heard_before = state.heard_s < float("inf")
+    gap_too_late = xp.logical_and(xp.logical_and(in_gap, heard_before), base - now < window)
     in_gap = xp.logical_and(in_gap, xp.logical_not(gap_too_late))
     own_epoch = xp.where(in_gap, now + horizon + (gap_hi - lead) / v + 1e-6, own_epoch)
     # A locked UAV (see below) keeps its own epoch out of the team deadline: in the last
@@ -262,7 +262,6 @@ def robust_step(obs: Obs, neighbour_max: Any, state: LawState, cfg: LawConfig) -
     # Committed: never into the Schur gap (no loop: the team will not wait for it), and at the
     # very end home along the optimal path; a few ms of slack are not worth the bearing offsets
     # that absorbing them takes at short range (they make it miss the disc).
-    near = r < 2.0 * rho
     need = xp.where(xp.logical_and(locked_prev, near), xp.minimum(need, gap_lo), need)
     homing = xp.logical_and(locked_prev, length / v < cfg.home_T_s)
     need = xp.where(homing, xp.minimum(need, length), need)
@@ -282,8 +281,8 @@ def robust_step(obs: Obs, neighbour_max: Any, state: LawState, cfg: LawConfig) -
     omega = xp.where(in_d, -side * wbar, omega_p)
     # Until a UAV has heard its team its deadline is only its own: no lock, no arrival. Once
     # heard, always: a team that later loses its peers still arrives.
-    heard = xp.logical_or(xp.logical_or(neighbour_max > NEG_INF, not cfg.expect_peers), state.heard)
-    heard_s = xp.where(xp.logical_and(heard, state.heard_s == float("inf")), now, state.heard_s)
+    heard = xp.logical_or(xp.logical_or(neighbour_max > NEG_INF, not cfg.expect_peers), heard_before)
+    heard_s = xp.where(xp.logical_and(heard, xp.logical_not(heard_before)), now, state.heard_s)
     # Commit on the shared deadline (not on the own T) so that the team commits together; a
     # late UAV first raises the deadline (it does, by the deadband, every tick) and commits then.
     # Never before the consensus has had time to bring the max from the far end of the graph
@@ -303,7 +302,6 @@ def robust_step(obs: Obs, neighbour_max: Any, state: LawState, cfg: LawConfig) -
         in_d=in_d,
         deadline_s=deadline,
         locked=locked,
-        heard=heard,
         heard_s=heard_s,
         lock_deadline_s=lock_deadline,
         omega_act=w_a,
