@@ -18,9 +18,11 @@ from typing import Any
 
 import numpy as np
 
+from companion.core.ident import IdentConfig
 from companion.core.law import LawConfig
 
 GRAPHS = ("ring", "chain", "complete", "edges")
+PLANT_MODELS = ("first_order", "px4")
 LAW_NAMES = ("paper", "robust")
 
 
@@ -51,6 +53,12 @@ class Control:
     pose_filter_s: float = 0.1
     raise_deadband_s: float = 0.02
     gap_tol_s: float = 0.05
+    raise_persist_s: float = (
+        0.0  # robust: the own epoch raises the deadline only after exceeding it this long (0: at once)
+    )
+    loiter_radius_rho: float = 2.5  # robust: an early UAV holds on a circle of this many rho round its target
+    converge_window_s: float = 15.0  # robust: a deadline receding 80 % of this in this long is not converging
+    identify: bool = True  # identify the turn response in flight (False: fly on the [vehicle] belief alone)
 
 
 @dataclass(frozen=True)
@@ -70,8 +78,51 @@ class Comms:
 
 @dataclass(frozen=True)
 class Vehicle:
-    yaw_rate_lag_s: float = 0.0
-    velocity_lag_s: float = 0.0
+    """What the team *believes* about its vehicles' turn response: the prior of the identification.
+
+    Optional. Absent (or a key unset) the companion starts from ``DEFAULT_BELIEF_LAG_S`` and
+    identifies the response in flight (:mod:`companion.core.ident`); it never assumes an ideal
+    vehicle. ``yaw_rate_lag_s + velocity_lag_s`` is the course lag the prior stands for.
+    """
+
+    yaw_rate_lag_s: float | None = None
+    velocity_lag_s: float | None = None
+    dead_time_s: float | None = None
+
+    def prior_lag_s(self) -> float:
+        if self.yaw_rate_lag_s is None and self.velocity_lag_s is None:
+            return DEFAULT_BELIEF_LAG_S
+        return (self.yaw_rate_lag_s or 0.0) + (self.velocity_lag_s or 0.0)
+
+
+DEFAULT_BELIEF_LAG_S = 0.3  # a multicopter's course lag when nobody says otherwise
+
+
+@dataclass(frozen=True)
+class Plant:
+    """What the simulators fly (the kinematic simulator and the fake PX4); never read by the companion.
+
+    ``model = "first_order"`` (default): first-order velocity and yaw-rate lags, 0.2 s each, a
+    quadrotor's order of magnitude (both 0: the paper's unicycle). ``"px4"``: PX4's velocity PID
+    with its default gains, acceleration and jerk limits, a tilt lag, a yaw-rate lag and
+    MC_YAWRATE_MAX (see ``sitl/plant.py``, which cites the PX4 files). Wind and gusts act on
+    both; noise is what the pose measurement adds.
+    """
+
+    model: str = "first_order"
+    yaw_rate_lag_s: float = 0.2
+    velocity_lag_s: float = 0.2  # first_order only
+    vel_p_1_s: float = 1.8  # px4: MPC_XY_VEL_P_ACC
+    vel_i_1_s2: float = 0.4  # px4: MPC_XY_VEL_I_ACC
+    vel_d: float = 0.2  # px4: MPC_XY_VEL_D_ACC
+    acc_max_m_s2: float = 3.0  # px4: MPC_ACC_HOR
+    jerk_max_m_s3: float = 8.0  # px4: MPC_JERK_MAX
+    tilt_lag_s: float = 0.1  # px4: attitude response
+    yaw_rate_max_rad_s: float = 3.490659  # MC_YAWRATE_MAX, 200 deg/s
+    wind_east_m_s: float = 0.0
+    wind_north_m_s: float = 0.0
+    gust_m_s: float = 0.0
+    gust_tau_s: float = 2.0
     pose_noise_m: float = 0.0
     heading_noise_rad: float = 0.0
 
@@ -112,14 +163,40 @@ class Flight:
 
 @dataclass(frozen=True)
 class Arena:
-    """Box the UAVs must stay in (ENU); leaving it means Hold. Disabled unless enabled."""
+    """The box the UAVs must stay in (ENU); leaving it is a failure (Hold). On by default.
 
-    enabled: bool = False
-    x_min_m: float = -50.0
-    x_max_m: float = 50.0
-    y_min_m: float = -50.0
-    y_max_m: float = 50.0
-    z_max_m: float = 5.0
+    Unset bounds are derived from the mission: the box of every start and target, grown by
+    ``margin_m`` (unset: 3 rho_max + 1 m, room for the turns at the start and the holding
+    circles round the targets); ``z_max_m`` unset is the mission altitude + 2 m.
+    """
+
+    enabled: bool = True
+    x_min_m: float | None = None
+    x_max_m: float | None = None
+    y_min_m: float | None = None
+    y_max_m: float | None = None
+    z_max_m: float | None = None
+    margin_m: float | None = None
+
+
+@dataclass(frozen=True)
+class Box:
+    """A resolved arena (ENU, metres)."""
+
+    x_min_m: float
+    x_max_m: float
+    y_min_m: float
+    y_max_m: float
+    z_max_m: float
+
+    def contains(self, x_m: Any, y_m: Any, z_m: Any = 0.0) -> Any:
+        return (
+            (self.x_min_m <= x_m)
+            & (x_m <= self.x_max_m)
+            & (self.y_min_m <= y_m)
+            & (y_m <= self.y_max_m)
+            & (z_m <= self.z_max_m)
+        )
 
 
 @dataclass(frozen=True)
@@ -156,6 +233,7 @@ class MissionConfig:
     control: Control = field(default_factory=Control)
     comms: Comms = field(default_factory=Comms)
     vehicle: Vehicle = field(default_factory=Vehicle)
+    plant: Plant = field(default_factory=Plant)
     sim: Sim = field(default_factory=Sim)
     avoidance: Avoidance = field(default_factory=Avoidance)
     flight: Flight = field(default_factory=Flight)
@@ -167,6 +245,23 @@ class MissionConfig:
     @property
     def n(self) -> int:
         return len(self.uavs)
+
+    def arena_box(self) -> Box | None:
+        """The arena with every unset bound derived from the mission (None: disabled)."""
+        a = self.arena
+        if not a.enabled:
+            return None
+        xs = [c for u in self.uavs for c in (u.x_m, u.target_x_m)]
+        ys = [c for u in self.uavs for c in (u.y_m, u.target_y_m)]
+        margin = a.margin_m if a.margin_m is not None else 3.0 * max(u.rho_m for u in self.uavs) + 1.0
+        pick = lambda given, derived: derived if given is None else given  # noqa: E731
+        return Box(
+            pick(a.x_min_m, min(xs) - margin),
+            pick(a.x_max_m, max(xs) + margin),
+            pick(a.y_min_m, min(ys) - margin),
+            pick(a.y_max_m, max(ys) + margin),
+            pick(a.z_max_m, self.mission.altitude_m + 2.0),
+        )
 
     def index_of(self, uav_id: int) -> int:
         for i, u in enumerate(self.uavs):
@@ -243,7 +338,7 @@ def _check_number(where: str, value: Any, kind: type) -> Any:
     raise AssertionError(kind)
 
 
-_TYPES = {"float": float, "int": int, "bool": bool, "str": str}
+_TYPES = {"float": float, "int": int, "bool": bool, "str": str, "float | None": float}
 
 
 def _build(cls: type, table: Any, where: str) -> Any:
@@ -327,8 +422,24 @@ def _validate(cfg: MissionConfig) -> None:
             raise ConfigError(f"comms.{name}: must be in [0, 1), got {getattr(k, name)!r}")
     _positive("comms.peer_timeout_s", k.peer_timeout_s)
     _positive("comms.max_plausible_s", k.max_plausible_s)
-    for name in ("yaw_rate_lag_s", "velocity_lag_s", "pose_noise_m", "heading_noise_rad"):
-        _positive(f"vehicle.{name}", getattr(v, name), strict=False)
+    for name in ("yaw_rate_lag_s", "velocity_lag_s", "dead_time_s"):
+        if getattr(v, name) is not None:
+            _positive(f"vehicle.{name}", getattr(v, name), strict=False)
+    pl = cfg.plant
+    if pl.model not in PLANT_MODELS:
+        raise ConfigError(f"plant.model: unknown model {pl.model!r} (choose from {', '.join(PLANT_MODELS)})")
+    for name in ("yaw_rate_lag_s", "velocity_lag_s", "tilt_lag_s", "gust_m_s", "pose_noise_m", "heading_noise_rad"):
+        _positive(f"plant.{name}", getattr(pl, name), strict=False)
+    for name in ("vel_p_1_s", "acc_max_m_s2", "jerk_max_m_s3", "yaw_rate_max_rad_s", "gust_tau_s"):
+        _positive(f"plant.{name}", getattr(pl, name))
+    for name in ("vel_i_1_s2", "vel_d"):
+        _positive(f"plant.{name}", getattr(pl, name), strict=False)
+    for name in ("raise_persist_s", "loiter_radius_rho", "converge_window_s"):
+        _positive(f"control.{name}", getattr(c, name), strict=False)
+    if c.loiter_radius_rho < 2.2:
+        raise ConfigError(
+            f"control.loiter_radius_rho: must be >= 2.2 (outside D with its band), got {c.loiter_radius_rho}"
+        )
     _positive("sim.dt_s", s.dt_s)
     _positive("sim.t_max_s", s.t_max_s)
     if c.rate_hz > 0 and 1.0 / c.rate_hz < s.dt_s * (1 - 1e-9):
@@ -355,9 +466,8 @@ def _validate(cfg: MissionConfig) -> None:
         raise ConfigError(f"flight.offboard_retries: must be >= 1, got {f.offboard_retries}")
     if not 1024 <= f.zenoh_port_base <= 65000:
         raise ConfigError(f"flight.zenoh_port_base: must be in 1024..65000, got {f.zenoh_port_base}")
-    ar = cfg.arena
-    if ar.enabled and not (ar.x_min_m < ar.x_max_m and ar.y_min_m < ar.y_max_m and ar.z_max_m > 0):
-        raise ConfigError("arena: needs x_min_m < x_max_m, y_min_m < y_max_m and z_max_m > 0")
+    if cfg.arena.margin_m is not None:
+        _positive("arena.margin_m", cfg.arena.margin_m, strict=False)
     _positive("avoidance.trigger_distance_m", a.trigger_distance_m, strict=False)
     if not cfg.uavs:
         raise ConfigError("uav: at least one [[uav]] (or a [generator]) is required")
@@ -370,6 +480,14 @@ def _validate(cfg: MissionConfig) -> None:
             raise ConfigError(f"uav[{i}].id: must be >= 0, got {u.id}")
         _positive(f"uav[{i}].speed_m_s", u.speed_m_s)
         _positive(f"uav[{i}].max_yaw_rate_rad_s", u.max_yaw_rate_rad_s)
+    box = cfg.arena_box()
+    if box is not None:
+        if not (box.x_min_m < box.x_max_m and box.y_min_m < box.y_max_m and box.z_max_m > 0):
+            raise ConfigError("arena: needs x_min_m < x_max_m, y_min_m < y_max_m and z_max_m > 0")
+        for i, u in enumerate(cfg.uavs):
+            for what, x, y in (("start", u.x_m, u.y_m), ("target", u.target_x_m, u.target_y_m)):
+                if not box.contains(x, y):
+                    raise ConfigError(f"uav[{i}]: its {what} ({x}, {y}) is outside the arena {box}")
     if k.graph == "edges":
         for j, (a_id, b_id) in enumerate(k.edges):
             for x in (a_id, b_id):
@@ -416,7 +534,19 @@ def from_dict(data: dict[str, Any], source: str = "<memory>") -> MissionConfig:
     """Build and validate a config from a parsed TOML document."""
     if not isinstance(data, dict):
         raise ConfigError("config: the document must be a TOML table")
-    allowed = {"mission", "control", "comms", "vehicle", "sim", "avoidance", "flight", "arena", "generator", "uav"}
+    allowed = {
+        "mission",
+        "control",
+        "comms",
+        "vehicle",
+        "plant",
+        "sim",
+        "avoidance",
+        "flight",
+        "arena",
+        "generator",
+        "uav",
+    }
     unknown = sorted(set(data) - allowed)
     if unknown:
         raise ConfigError(f"{unknown[0]}: unknown section (known: {', '.join(sorted(allowed))})")
@@ -426,6 +556,7 @@ def from_dict(data: dict[str, Any], source: str = "<memory>") -> MissionConfig:
         ("control", Control),
         ("comms", Comms),
         ("vehicle", Vehicle),
+        ("plant", Plant),
         ("sim", Sim),
         ("avoidance", Avoidance),
         ("flight", Flight),
@@ -488,13 +619,11 @@ def with_overrides(cfg: MissionConfig, **sections: dict[str, Any]) -> MissionCon
     return out
 
 
-def law_config(cfg: MissionConfig, steer_by_course: bool = False) -> LawConfig:
+def law_config(cfg: MissionConfig) -> LawConfig:
     """The law's tuning from a mission config: one place, used by sim and fly alike.
 
-    A multicopter flying body-frame velocity setpoints turns its *course* through two lags in
-    series (yaw rate, then the velocity vector following the nose). ``steer_by_course`` (the
-    companion steering on the measured course) models them as one lag of the summed time
-    constants; the kinematic simulator's unicycle has only the yaw-rate lag.
+    The lag it carries is the *belief* (``[vehicle]``, else the default), the seed of the
+    identification; the plant never enters here.
     """
     c = cfg.control
     dt = 1.0 / c.rate_hz if c.rate_hz > 0 else cfg.sim.dt_s
@@ -503,7 +632,7 @@ def law_config(cfg: MissionConfig, steer_by_course: bool = False) -> LawConfig:
         expect_peers=cfg.n > 1,
         k_theta=c.k_theta,
         dt_s=dt,
-        yaw_lag_s=cfg.vehicle.yaw_rate_lag_s + (cfg.vehicle.velocity_lag_s if steer_by_course else 0.0),
+        yaw_lag_s=cfg.vehicle.prior_lag_s(),
         sync_enter_s=c.sync_enter_s,
         sync_leave_s=c.sync_leave_s,
         margin_s=c.margin_s,
@@ -516,4 +645,14 @@ def law_config(cfg: MissionConfig, steer_by_course: bool = False) -> LawConfig:
         raise_deadband_s=c.raise_deadband_s,
         gap_tol_s=c.gap_tol_s,
         arrival_radius_m=cfg.mission.arrival_radius_m,
+        raise_persist_s=c.raise_persist_s,
+        loiter_radius_rho=c.loiter_radius_rho,
+        converge_window_s=c.converge_window_s,
     )
+
+
+def ident_config(cfg: MissionConfig) -> IdentConfig:
+    """The identification's settings: its period is the control period, its prior the belief."""
+    c = cfg.control
+    dt = 1.0 / c.rate_hz if c.rate_hz > 0 else cfg.sim.dt_s
+    return IdentConfig(dt_s=dt, prior_lag_s=cfg.vehicle.prior_lag_s(), prior_dead_s=cfg.vehicle.dead_time_s or 0.0)

@@ -36,8 +36,9 @@ from enum import StrEnum
 from mavsdk.asyncio.plugins.telemetry import FlightMode
 
 from companion import clock
-from companion.config import MissionConfig, law_config
-from companion.core.law import LawState, Obs, hold_value, step
+from companion.config import MissionConfig, ident_config, law_config
+from companion.core import ident
+from companion.core.law import LawState, Obs, hold_value, receding_cause, step
 from companion.io.autopilot import Autopilot, Pose
 from companion.io.flightlog import FlightLog
 from companion.io.peers import PeerLink
@@ -133,6 +134,7 @@ class Node:
         self.offboard_seen = False  # telemetry (1 Hz heartbeat) has shown OFFBOARD since
         self.mocap = None
         self.stop_signal: str | None = None
+        self.box = cfg.arena_box()  # leaving it is a failure: Hold
 
     # ---- bookkeeping ----------------------------------------------------------------------
 
@@ -336,8 +338,12 @@ class Node:
 
     async def _fly(self, start_epoch: float) -> None:
         cfg, u = self.o.cfg, self.uav
-        lcfg = law_config(cfg, steer_by_course=True)  # the course (velocity) lags the nose: steer it
+        lcfg = law_config(cfg)  # steers the measured course; its lag is believed, then identified
         lstate = LawState()
+        icfg = ident_config(cfg)
+        istate = ident.IdentState.initial(1, icfg)
+        omega_prev = 0.0  # the command held over the period that ends at this tick
+        next_ident_log = 5.0
         period = 1.0 / cfg.control.rate_hz
         radius = cfg.mission.arrival_radius_m
         next_tick = time.monotonic()
@@ -363,7 +369,8 @@ class Node:
                 if held_since == tick_m:
                     self.event(f"pose stale (age {age:.2f} s): hovering in place, the team waits")
                 obs = self._obs(pose.x_m, pose.y_m, pose.theta_rad, now)
-                value, lstate = hold_value(obs, lstate, lcfg, lcfg.yaw_lag_s + period)
+                value, lstate = hold_value(obs, lstate, lcfg, float(istate.lag_s[0]) + period)
+                istate, omega_prev = ident.restart(istate), 0.0
                 await self.ap.send_setpoint(0.0, 0.0, 0.0)
                 self.last_setpoint_m = time.monotonic()
                 self.peers.publish(float(value), cfg.control.law, "fly")
@@ -373,17 +380,28 @@ class Node:
             if held_since is not None:
                 self.event(f"pose back after {tick_m - held_since:.2f} s: resuming")
                 held_since = None
-            if cfg.arena.enabled and not self._in_arena(pose):
+            if self.box is not None and not self.box.contains(pose.x_m, pose.y_m, pose.z_m):
                 raise Abort(f"left the arena at ({pose.x_m:.2f}, {pose.y_m:.2f}, {pose.z_m:.2f})")
             if tick_m > t_limit:
                 raise Abort("no arrival within flight.max_flight_s")
             # carry the pose to now along the measured velocity (age from above)
             x_now, y_now = pose.x_m + pose.vx_m_s * age, pose.y_m + pose.vy_m_s * age
-            obs = self._obs(x_now, y_now, pose.course_rad(0.5 * u.speed_m_s), now)
+            course = pose.course_rad(0.5 * u.speed_m_s)
+            if cfg.control.identify:
+                istate = ident.update(istate, [course], [omega_prev], icfg)
+            obs = self._obs(x_now, y_now, course, now, float(istate.lag_s[0]), float(istate.dead_s[0]))
             while self.peers.events:  # peer joins, leaves, withdrawals: into the log
                 self.event(self.peers.events.pop(0)[1])
             nmax = self.peers.neighbour_max(now)
             omega, value, lstate, counts = step(obs, nmax, lstate, lcfg)
+            omega_prev = float(omega)
+            if now - start_epoch >= next_ident_log:
+                next_ident_log += 5.0
+                self.event(self._ident_text(istate))
+            if lstate.receding_s > 0:
+                raise Abort(
+                    receding_cause(float(lstate.receding_s), float(lstate.receding_own_s), lcfg.converge_window_s)
+                )
             down = self._down(pose)
             await self.ap.send_setpoint(u.speed_m_s, down, float(omega))
             sent_m = time.monotonic()
@@ -423,9 +441,20 @@ class Node:
             next_tick += period
             await asyncio.sleep(max(0.0, next_tick - time.monotonic()))
 
-    def _obs(self, x_m: float, y_m: float, theta_rad: float, now_s: float) -> Obs:
+    def _obs(
+        self, x_m: float, y_m: float, theta_rad: float, now_s: float, lag_s: float | None = None, dead_s: float = 0.0
+    ) -> Obs:
         u = self.uav
-        return Obs(x_m, y_m, theta_rad, u.target_x_m, u.target_y_m, u.speed_m_s, u.max_yaw_rate_rad_s, now_s)
+        return Obs(
+            x_m, y_m, theta_rad, u.target_x_m, u.target_y_m, u.speed_m_s, u.max_yaw_rate_rad_s, now_s, lag_s, dead_s
+        )
+
+    @staticmethod
+    def _ident_text(istate: ident.IdentState) -> str:
+        return (
+            f"identified turn response: lag {float(istate.lag_s[0]):.3f} s, dead time {float(istate.dead_s[0]):.3f} s"
+            f" ({int(istate.evidence[0])} excited periods)"
+        )
 
     def _check_mode(self, tick_m: float) -> FlightMode | None:
         """Offboard as expected, or a pilot took over: then stop commanding at once, never fight."""
@@ -443,10 +472,6 @@ class Node:
     def pose(self) -> Pose | None:
         """Newest pose from the configured source (never a queued one)."""
         return self.mocap.pose() if self.mocap is not None else self.ap.pose()
-
-    def _in_arena(self, p: Pose) -> bool:
-        a = self.o.cfg.arena
-        return a.x_min_m <= p.x_m <= a.x_max_m and a.y_min_m <= p.y_m <= a.y_max_m and p.z_m <= a.z_max_m
 
     async def _finish_arrived(self) -> None:
         self.watchdog.armed = False

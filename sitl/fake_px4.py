@@ -668,7 +668,11 @@ def _param_id(raw: bytes | str) -> str:
 
 
 def config_for_instance(instance: int, mission_path: str | None, sets: list[str] | None = None, **kw) -> FakeConfig:
-    """A fake's configuration from the mission: start pose of UAV ``instance`` and [vehicle]."""
+    """A fake's configuration from the mission: start pose of UAV ``instance`` and the ``[plant]`` it flies.
+
+    Never ``[vehicle]``: that is what the companion believes, and the two are kept apart so that
+    a test can fly one vehicle and tell the companion another.
+    """
     params = VehicleParams()
     start = (0.0, 0.0, 0.0)
     if mission_path:
@@ -679,9 +683,11 @@ def config_for_instance(instance: int, mission_path: str | None, sets: list[str]
             raise SystemExit(f"fake_px4: --instance {instance}: the mission has {mission.n} UAVs")
         u = mission.uavs[instance]
         start = (u.x_m, u.y_m, u.theta_rad)
-        v = mission.vehicle
+        pl = mission.plant
+        if pl.model != "first_order":
+            raise SystemExit(f"fake_px4: plant.model = {pl.model!r}: the fake flies first_order plants only (for now)")
         params = VehicleParams(
-            velocity_lag_s=v.velocity_lag_s or 0.2, yaw_rate_lag_s=v.yaw_rate_lag_s or 0.2, noise_m=v.pose_noise_m
+            velocity_lag_s=pl.velocity_lag_s, yaw_rate_lag_s=pl.yaw_rate_lag_s, noise_m=pl.pose_noise_m
         )
     return FakeConfig(instance=instance, start_enu=start, vehicle=params, **kw)
 
@@ -721,7 +727,7 @@ async def _serve(
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(prog="python -m sitl.fake_px4", description="A fake PX4 on MAVLink/UDP.")
     p.add_argument("--instance", type=int, default=0)
-    p.add_argument("--config", help="mission TOML: start pose of UAV #instance and the [vehicle] model")
+    p.add_argument("--config", help="mission TOML: start pose of UAV #instance and the [plant] it flies")
     p.add_argument("--port-base", type=int, default=14540)
     p.add_argument("--vision", action="store_true", help="no GPS: local position only while vision arrives")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="mission override")

@@ -23,12 +23,13 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
-from companion.config import MissionConfig, law_config
-from companion.core import avoidance, consensus
+from companion.config import MissionConfig, ident_config, law_config
+from companion.core import avoidance, consensus, ident
 from companion.core.dubins import heading_to_target, path_length
-from companion.core.kinematics import propagate
-from companion.core.law import LawState, Obs, step
+from companion.core.law import LawState, Obs, receding_cause, step
 from companion.core.metrics import lower_bound, spread
+from companion.core.setpoint import body_velocity
+from sitl.plant import Plant, PlantParams
 
 
 @dataclass
@@ -111,37 +112,80 @@ class _Network:
         return consensus.edge_max(np.full(n, -np.inf), self.dst, self.val, self.received, now_s, self.timeout_s)
 
 
+def plant_params(cfg: MissionConfig) -> PlantParams:
+    """The mission's ``[plant]`` for the ENU simulator (first frame axis east)."""
+    p = cfg.plant
+    return PlantParams(
+        model=p.model,
+        yaw_rate_lag_s=p.yaw_rate_lag_s,
+        velocity_lag_s=p.velocity_lag_s,
+        vel_p_1_s=p.vel_p_1_s,
+        vel_i_1_s2=p.vel_i_1_s2,
+        vel_d=p.vel_d,
+        acc_max_m_s2=p.acc_max_m_s2,
+        jerk_max_m_s3=p.jerk_max_m_s3,
+        tilt_lag_s=p.tilt_lag_s,
+        yaw_rate_max_rad_s=p.yaw_rate_max_rad_s,
+        wind_1_m_s=p.wind_east_m_s,
+        wind_2_m_s=p.wind_north_m_s,
+        gust_m_s=p.gust_m_s,
+        gust_tau_s=p.gust_tau_s,
+    )
+
+
+def velocity_lead_s(cfg: MissionConfig) -> float:
+    """The setpoint lead the companion would use: the belief, else what PX4 would tell it.
+
+    ``companion fly`` reads MPC_XY_VEL_P_ACC from the autopilot (lead 1 / P); here the plant's
+    ``vel_p_1_s`` plays that parameter. A first-order plant has no such parameter: the lead is
+    the belief's ``velocity_lag_s`` or none.
+    """
+    if cfg.vehicle.velocity_lag_s is not None:
+        return cfg.vehicle.velocity_lag_s
+    return 1.0 / cfg.plant.vel_p_1_s if cfg.plant.model == "px4" else 0.0
+
+
 def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> SimResult:
-    """Fly the mission in the kinematic world; returns the summary of ``companion sim --json``."""
+    """Fly the mission in the kinematic world; returns the summary of ``companion sim --json``.
+
+    The world flies ``[plant]``; the law sees the pose through ``plant.pose_noise_m`` and the
+    course (direction of travel) through ``plant.heading_noise_rad``, and believes what
+    ``[vehicle]`` and the identification say. A UAV that leaves the arena or whose team
+    deadline keeps receding stops there (hovers) with its reason, as ``companion fly`` would.
+    """
     u = cfg.uavs
     n = len(u)
     dt = cfg.sim.dt_s
     rng = np.random.default_rng(cfg.sim.seed)
-    x = np.array([a.x_m for a in u])
-    y = np.array([a.y_m for a in u])
-    th = np.array([a.theta_rad for a in u])
+    x0 = np.array([a.x_m for a in u])
+    y0 = np.array([a.y_m for a in u])
+    th0 = np.array([a.theta_rad for a in u])
     v_cmd = np.array([a.speed_m_s for a in u])
     wbar = np.array([a.max_yaw_rate_rad_s for a in u])
     xt = np.array([a.target_x_m for a in u])
     yt = np.array([a.target_y_m for a in u])
     rho = v_cmd / wbar
-    v_act = v_cmd.copy()
-    w_act = np.zeros(n)
+    plant = Plant(plant_params(cfg), x0, y0, th0, v_cmd, seed=cfg.sim.seed + 1)
     w_cmd = np.zeros(n)
+    lead_s = velocity_lead_s(cfg)
     lcfg = law_config(cfg)
+    icfg = ident_config(cfg)
+    istate = ident.IdentState.initial(n, icfg)
     state = LawState.initial(n)
     net = _Network(cfg, dt, rng)
     radius = cfg.mission.arrival_radius_m
-    veh = cfg.vehicle
+    noise = cfg.plant
     av = cfg.avoidance
+    box = cfg.arena_box()
     every = max(1, int(round(1.0 / (cfg.control.rate_hz * dt)))) if cfg.control.rate_hz > 0 else 1
 
-    r0, phi0 = heading_to_target(x, y, th, xt, yt)
+    r0, phi0 = heading_to_target(x0, y0, th0, xt, yt)
     t0_each = path_length(r0, phi0, rho) / v_cmd
     max_t0, lb = lower_bound(r0, phi0, v_cmd, rho)
 
     active = np.ones(n, bool)
-    inside = np.hypot(x - xt, y - yt) <= radius
+    reason = [""] * n
+    inside = np.hypot(x0 - xt, y0 - yt) <= radius
     counts = np.zeros(n, bool)
     t_arrive = np.full(n, np.nan)
     fly_throughs = 0
@@ -151,7 +195,6 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
     steps_total = int(math.ceil(cfg.sim.t_max_s / dt))
     hist = History() if record else None
     rec_every = max(1, steps_total // max_samples)
-    a_v = math.exp(-dt / veh.velocity_lag_s) if veh.velocity_lag_s > 0 else 0.0
     robot_steps = 0
     track_sep = 1 < n <= 100  # O(N^2) per step: only for teams that share airspace
     k = 0
@@ -159,32 +202,42 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
         now = k * dt
         net.deliver(k, now)
         if k % every == 0:
-            xm, ym, thm = x, y, th
-            if veh.pose_noise_m > 0:
-                xm = x + rng.normal(0.0, veh.pose_noise_m, n)
-                ym = y + rng.normal(0.0, veh.pose_noise_m, n)
-            if veh.heading_noise_rad > 0:
-                thm = th + rng.normal(0.0, veh.heading_noise_rad, n)
-            obs = Obs(xm, ym, thm, xt, yt, v_cmd, wbar, now)
+            xm, ym, thm = plant.p1, plant.p2, plant.course_rad()
+            if noise.pose_noise_m > 0:
+                xm = xm + rng.normal(0.0, noise.pose_noise_m, n)
+                ym = ym + rng.normal(0.0, noise.pose_noise_m, n)
+            if noise.heading_noise_rad > 0:
+                thm = thm + rng.normal(0.0, noise.heading_noise_rad, n)
+            if cfg.control.identify:
+                istate = ident.update(istate, thm, w_cmd, icfg)
+            obs = Obs(xm, ym, thm, xt, yt, v_cmd, wbar, now, istate.lag_s, istate.dead_s)
             omega, value, new_state, cnt = step(obs, net.neighbour_max(n, now), state, lcfg)
             if av.enabled:
                 trig = avoidance.triggered(xm, ym, thm, v_cmd, rho, av.disk_radius_m, av.trigger_distance_m, active)
                 omega = np.where(trig, wbar, omega)
             # Arrived UAVs keep their memory and their last broadcast, and stop commanding.
             state = _merge(state, new_state, active)
+            receding = active & (np.broadcast_to(state.receding_s, (n,)) > 0)
+            for i in np.nonzero(receding)[0]:
+                reason[i] = receding_cause(
+                    float(state.receding_s[i]), float(state.receding_own_s[i]), lcfg.converge_window_s
+                )
+            active &= ~receding
             w_cmd = np.where(active, omega, 0.0)
             counts = np.broadcast_to(cnt, (n,)) & active
             net.send(k, now, np.broadcast_to(value, (n,)), active)
-        # Integrate one step exactly (arcs; first-order lags in closed form).
-        if a_v > 0:
-            ds = v_cmd * dt + (v_act - v_cmd) * veh.velocity_lag_s * (1.0 - a_v)
-            v_act = v_cmd + (v_act - v_cmd) * a_v
-        else:
-            ds = v_cmd * dt
-        ds = np.where(active, ds, 0.0)
-        x, y, th, w_act = propagate(x, y, th, ds, w_cmd, w_act, dt, veh.yaw_rate_lag_s)
+        # The plant: the shaped body velocity (setpoint.body_velocity, as the companion sends
+        # it), the yaw rate commanded; stopped UAVs hover.
+        fwd, left = body_velocity(v_cmd, w_cmd, lead_s)
+        plant.step(dt, np.where(active, fwd, 0.0), np.where(active, left, 0.0), w_cmd)
+        x, y = plant.p1, plant.p2
         robot_steps += int(active.sum())
         t = now + dt
+        if box is not None:
+            out = active & ~box.contains(x, y)
+            for i in np.nonzero(out)[0]:
+                reason[i] = f"left the arena at ({x[i]:.2f}, {y[i]:.2f}) m, t = {t:.2f} s"
+            active &= ~out
         d = np.hypot(x - xt, y - yt)
         now_in = (d <= radius) & active
         arrive = now_in & counts
@@ -195,6 +248,8 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
                 t_first = t
                 d_first = d.copy()
             t_arrive[arrive] = t
+            for i in np.nonzero(arrive)[0]:
+                reason[i] = "arrived"
             active &= ~arrive
         if track_sep:
             moving = active
@@ -204,23 +259,28 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
                 np.fill_diagonal(sep, np.inf)
                 min_sep = min(min_sep, float(sep.min()))
         if record and k % rec_every == 0:
+            th = plant.course_rad()
             r_true, phi_true = heading_to_target(x, y, th, xt, yt)
             hist.t_s.append(t)
             hist.x_m.append(x.copy())
             hist.y_m.append(y.copy())
             hist.T_s.append(path_length(r_true, phi_true, rho) / v_cmd)
             hist.r_m.append(r_true)
-            hist.omega.append(w_act.copy())
+            hist.omega.append(plant.rate.copy())
         if not active.any():
             break
     t_end = (k + 1) * dt
+    for i in range(n):
+        if not reason[i]:
+            reason[i] = f"no arrival by sim.t_max_s = {cfg.sim.t_max_s:g} s"
     arrived = int(np.isfinite(t_arrive).sum())
     if t_first is not None:
         s_m, s_s = spread(d_first, v_cmd, radius)
         ratio = t_first / lb
     else:
         s_m = s_s = ratio = None
-    ok = arrived == n and s_s is not None and s_s <= cfg.mission.spread_tolerance_s
+    left = sum(r.startswith("left the arena") for r in reason)
+    ok = arrived == n and s_s is not None and s_s <= cfg.mission.spread_tolerance_s and left == 0
     summary = {
         "mission": cfg.mission.name,
         "law": cfg.control.law,
@@ -236,6 +296,9 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
         "spread_m": s_m,
         "spread_s": s_s,
         "ok": bool(ok),
+        "cause": failure_cause(reason, s_s, cfg.mission.spread_tolerance_s, [a.id for a in u]),
+        "left_arena": left,
+        "plant": cfg.plant.model,
         "messages_sent": net.sent,
         "messages_lost": net.lost,
         "uavs": [
@@ -244,6 +307,9 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
                 "T0_s": float(t0_each[i]),
                 "t_arrive_s": None if np.isnan(t_arrive[i]) else float(t_arrive[i]),
                 "r_at_first_m": None if d_first is None else float(d_first[i]),
+                "reason": reason[i],
+                "lag_s": float(istate.lag_s[i]),
+                "dead_s": float(istate.dead_s[i]),
             }
             for i, a in enumerate(u)
         ],
@@ -251,6 +317,17 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
     if track_sep:
         summary["min_separation_m"] = None if math.isinf(min_sep) else min_sep
     return SimResult(summary, hist, k + 1, robot_steps)
+
+
+def failure_cause(reasons: list[str], spread_s: float | None, tolerance_s: float, ids: list[int]) -> str:
+    """One line: why the mission is not ok ('' when it is)."""
+    bad = [(i, r) for i, r in zip(ids, reasons, strict=True) if r != "arrived"]
+    if bad:
+        head = "; ".join(f"UAV {i}: {r}" for i, r in bad[:3])
+        return head + (f"; and {len(bad) - 3} more" if len(bad) > 3 else "")
+    if spread_s is not None and spread_s > tolerance_s:
+        return f"spread {spread_s:.3f} s over mission.spread_tolerance_s = {tolerance_s:g} s"
+    return ""
 
 
 def _merge(old: LawState, new: LawState, active: np.ndarray) -> LawState:

@@ -1,9 +1,9 @@
 """Regenerate ``mission_configs/sitl/``: the paper's missions with a quadrotor's response for SITL.
 
-The paper's configs keep the figure captions' parameters (ideal vehicle, R = 1 cm). Flown in SITL
-the fake PX4 answers through 0.2 s velocity and yaw-rate lags; the SITL copies say so in their
-``[vehicle]`` table (so the law compensates them) and use a 5 cm arrival radius (a mocap
-quadrotor's). Everything else is the paper's file, word for word.
+The paper's configs keep the figure captions' parameters (R = 1 cm, nothing said of the vehicle).
+The fake PX4 flies the default ``[plant]`` (0.2 s velocity and yaw-rate lags); the SITL copies
+add a ``[vehicle]`` belief of the same lags (the seed of the identification) and use a 5 cm
+arrival radius (a mocap quadrotor's). Everything else is the paper's file, word for word.
 
     python -m sitl.make_sitl_missions
 """
@@ -16,9 +16,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1] / "mission_configs"
 SOURCES = ["table1_set1", "table1_set2", "sim1_group1", "sim1_group2", "sim1_group3", "sim1_group4", "sim3_avoidance"]
 EDITS = (
-    ("yaw_rate_lag_s = 0.0", "yaw_rate_lag_s = 0.2"),
-    ("velocity_lag_s = 0.0", "velocity_lag_s = 0.2"),
     ("arrival_radius_m = 0.01", "arrival_radius_m = 0.05"),
+    ("[sim]\n", "[vehicle]\nyaw_rate_lag_s = 0.2\nvelocity_lag_s = 0.2\n\n[sim]\n"),
 )
 
 
@@ -28,7 +27,9 @@ def sitl_text(source: str) -> str:
         if old not in text:
             raise SystemExit(f"{source}.toml: expected '{old}'")
         text = text.replace(old, new)
-    return f"# SITL copy of ../{source}.toml (python -m sitl.make_sitl_missions): 0.2 s lags, R = 5 cm.\n" + text
+    return (
+        f"# SITL copy of ../{source}.toml (python -m sitl.make_sitl_missions): 0.2 s lags believed, R = 5 cm.\n" + text
+    )
 
 
 def _head(name: str, comment: str) -> list[str]:

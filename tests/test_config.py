@@ -92,7 +92,8 @@ SECTIONS = {
     "mission": ["arrival_radius_m", "spread_tolerance_s", "altitude_m", "name"],
     "control": ["law", "k_theta", "rate_hz", "margin_s"],
     "comms": ["graph", "delay_s", "loss", "jitter_s"],
-    "vehicle": ["yaw_rate_lag_s", "pose_noise_m"],
+    "plant": ["yaw_rate_lag_s", "pose_noise_m", "model"],
+    "vehicle": ["yaw_rate_lag_s", "dead_time_s"],
     "sim": ["dt_s", "t_max_s", "seed"],
 }
 VALUES = st.one_of(
@@ -116,7 +117,7 @@ def test_random_configs_load_or_fail_with_one_line(edits, uav_edits) -> None:
     d = copy.deepcopy(BASE)
     for section, k, value in edits:
         keys = SECTIONS[section]
-        d[section][keys[k % len(keys)]] = value
+        d.setdefault(section, {})[keys[k % len(keys)]] = value
     for i, key, value in uav_edits:
         d["uav"][i][key] = value
     try:

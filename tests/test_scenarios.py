@@ -25,9 +25,22 @@ def test_paper_law_ideal_kinematics(name: str) -> None:
     assert 0.99 <= s["ratio"] <= 1.01, s
 
 
+TOLD = ["vehicle.yaw_rate_lag_s=0.2", "vehicle.velocity_lag_s=0"]  # the belief matches the plant
+
+
+@pytest.mark.parametrize("name", SIX)
+def test_robust_law_told_nothing_identifies_the_lag_and_arrives(name: str) -> None:
+    """[vehicle] absent: the companion starts from the default belief and identifies the 0.2 s lag."""
+    s = fly(name, DISTURBED + ["control.law=robust"])
+    assert s["arrived"] == s["n"] and s["left_arena"] == 0, s
+    assert s["spread_s"] <= 0.05, s
+    assert s["ratio"] <= 1.15, s
+    assert all(0.16 <= u["lag_s"] <= 0.24 for u in s["uavs"]), [u["lag_s"] for u in s["uavs"]]  # within 20 %
+
+
 @pytest.mark.parametrize("name", SIX)
 def test_robust_law_under_delay_loss_lag_noise(name: str) -> None:
-    s = fly(name, DISTURBED + ["control.law=robust"])
+    s = fly(name, DISTURBED + TOLD + ["control.law=robust"])
     assert s["arrived"] == s["n"], s
     assert s["fly_throughs"] == 0
     assert s["spread_s"] <= 0.10, s
@@ -43,7 +56,7 @@ def test_paper_law_fails_under_the_same_condition() -> None:
 def test_sim2_fifty_uavs_twenty_seeds() -> None:
     good = 0
     for seed in range(20):
-        s = fly("sim2_random50", DISTURBED + ["control.law=robust", f"sim.seed={seed}"])
+        s = fly("sim2_random50", DISTURBED + TOLD + ["control.law=robust", f"sim.seed={seed}"])
         assert s["arrived"] == 50, (seed, s["arrived"])
         good += s["spread_s"] <= 0.25 and s["ratio"] <= 1.25
     assert good >= 19
@@ -57,6 +70,7 @@ def test_sim3_avoidance_keeps_distance_and_arrives() -> None:
 
 @pytest.mark.parametrize("sets", [[], DISTURBED])
 def test_crossing_needs_avoidance(sets: list[str]) -> None:
+    sets = sets + ["plant.velocity_lag_s=0"]  # the paper's rule turns at full rate: a unicycle's course
     with_av = fly("sim3_crossing", sets)
     assert with_av["arrived"] == 4 and with_av["spread_s"] <= 0.10
     assert with_av["min_separation_m"] > 2 * 0.5

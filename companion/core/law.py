@@ -94,6 +94,11 @@ class LawConfig:
     raise_deadband_s: float = 0.02  # robust: own epoch raises the deadline only past this
     cliff_rad: float = 0.05  # robust: no opening of the bearing this close to the D boundary
     arrival_radius_m: float = 0.0  # robust: aim to enter the arrival disc (not its centre) on time
+    raise_persist_s: float = (
+        0.0  # robust: the own epoch raises the deadline only after exceeding it this long (0: at once)
+    )
+    loiter_radius_rho: float = 2.5  # robust: an early UAV holds on a circle this many rho round its target
+    converge_window_s: float = 15.0  # robust: a deadline that recedes this much in this long is not converging
 
 
 @dataclass
@@ -108,6 +113,8 @@ class Obs:
     speed_m_s: Any
     wbar_rad_s: Any
     now_s: Any
+    lag_s: Any = None  # believed course lag now (identified); None: LawConfig.yaw_lag_s
+    dead_s: Any = 0.0  # believed dead time of the course response
 
 
 @dataclass
@@ -127,6 +134,13 @@ class LawState:
     est_y: Any = float("nan")
     est_th: Any = float("nan")
     p_guess: Any = None
+    over_since_s: Any = float("inf")  # since when the own epoch exceeds the deadline (inf: it does not)
+    over_min_s: Any = float("inf")  # the least own epoch since then: what persistent evidence supports
+    watch_s: Any = float("-inf")  # convergence monitor: start of the current window (epoch)
+    watch_deadline_s: Any = float("-inf")  # ... and the deadline then
+    own_raise_s: Any = 0.0  # ... how much of the window's rise this UAV's own epoch made
+    receding_s: Any = 0.0  # > 0: the deadline receded this much in the last window (not converging)
+    receding_own_s: Any = 0.0  # ... of which this UAV's own raises
 
     @staticmethod
     def initial(n: int | None = None) -> LawState:
@@ -148,6 +162,13 @@ class LawState:
             est_y=np.full(n, np.nan),
             est_th=np.full(n, np.nan),
             p_guess=None,
+            over_since_s=np.full(n, np.inf),
+            over_min_s=np.full(n, np.inf),
+            watch_s=np.full(n, -np.inf),
+            watch_deadline_s=np.full(n, -np.inf),
+            own_raise_s=np.zeros(n),
+            receding_s=np.zeros(n),
+            receding_own_s=np.zeros(n),
         )
 
 
@@ -183,135 +204,270 @@ def paper_step(obs: Obs, neighbour_max: Any, state: LawState, cfg: LawConfig) ->
 
 
 def robust_step(obs: Obs, neighbour_max: Any, state: LawState, cfg: LawConfig) -> tuple[Any, Any, LawState, Any]:
-    """The default law (see the module docstring). Broadcasts the team deadline epoch E."""
+    """The default law (see the module docstring). Broadcasts the team deadline epoch E.
+
+    Five named stages, each a pure function of what the previous ones computed:
+
+    ==================  ===============================================  =====================
+    stage               code names                                       paper / units
+    ==================  ===============================================  =====================
+    1 predict the pose  ``_predict``: ex, ey, eth (filtered), x_p, y_p,   p_i, theta_i [m, rad]
+                        theta_p (where this tick's command starts to act)
+    2 feasible length   ``_feasible``: r, phi, in_d, length, gap          r_i, phi_i, D, L [m]
+    3 team deadline     ``_team_deadline``: own_epoch, deadline           T_i, T_i^d as epochs [s]
+    4 commit            ``_commit``: locked, lock_deadline, heard_s       (robust only) [s]
+    5 steer             ``_steer``: need, p_d, omega                      v T^d, p_d, omega_i
+                                                                          [m, rad, rad/s]
+    ==================  ===============================================  =====================
+
+    The believed response (``obs.lag_s``, ``obs.dead_s``: identified in flight) sets the
+    prediction horizon and the pose filter's model; nothing else depends on it.
+    """
     xp = namespace(obs.x_m, neighbour_max)
-    v, wbar, now = obs.speed_m_s, obs.wbar_rad_s, obs.now_s
+    v, wbar = obs.speed_m_s, obs.wbar_rad_s
     rho = v / wbar
-    tau = cfg.yaw_lag_s
-    dt = cfg.dt_s
-    # Pose filter: propagate the last estimate with the commanded motion, blend the measurement.
+    lag = cfg.yaw_lag_s if obs.lag_s is None else obs.lag_s
+    pred = _predict(obs, state, cfg, lag, xp)
+    geo = _feasible(pred, obs, state, cfg, rho, xp)
+    team = _team_deadline(pred, geo, obs, neighbour_max, state, cfg, rho, xp)
+    com = _commit(pred, geo, team, obs, neighbour_max, state, cfg, xp)
+    omega, p_d = _steer(pred, geo, team, com, obs, state, cfg, rho, xp)
+    mon = _monitor(team, com, obs, state, cfg, xp)
+    new = LawState(
+        synced=xp.abs(com["slack"]) < 0.05,
+        side=geo["side"],
+        in_d=geo["in_d"],
+        deadline_s=team["deadline"],
+        locked=com["locked"],
+        heard_s=com["heard_s"],
+        lock_deadline_s=com["lock_deadline"],
+        omega_act=pred["w_a"],
+        omega_cmd=omega,
+        est_x=pred["ex"],
+        est_y=pred["ey"],
+        est_th=pred["eth"],
+        p_guess=p_d,
+        over_since_s=team["over_since"],
+        over_min_s=team["over_min"],
+        **mon,
+    )
+    return omega, team["deadline"], new, com["counts"]
+
+
+def _predict(obs: Obs, state: LawState, cfg: LawConfig, lag: Any, xp: Any) -> dict:
+    """Stage 1: filter the pose on the believed model; coast it to where this tick's command acts.
+
+    The command acts after the dead time, through the lag, held for a period (half of it on
+    average). Near the target the position prediction must not fly past it (L would jump to
+    ~2 pi rho behind it): the horizon shrinks to half the remaining distance.
+    """
+    v, dt = obs.speed_m_s, cfg.dt_s
     dt_model = dt if dt > 0.0 else 1e-3
     ex, ey, eth, w_a = propagate(
-        state.est_x, state.est_y, state.est_th, v * dt_model, state.omega_cmd, state.omega_act, dt_model, tau
+        state.est_x, state.est_y, state.est_th, v * dt_model, state.omega_cmd, state.omega_act, dt_model, lag
     )
     alpha = gain(dt_model, cfg.pose_filter_s)
     fresh = ex != ex  # NaN: first tick, take the measurement
     ex = xp.where(fresh, obs.x_m, blend(ex, obs.x_m, alpha))
     ey = xp.where(fresh, obs.y_m, blend(ey, obs.y_m, alpha))
     eth = xp.where(fresh, obs.theta_rad, blend(eth, obs.theta_rad, alpha, angle=True))
-    # Where the commands of this tick start to act: coast through the lag and half a ZOH period.
-    # Near the target the position prediction must not fly past it (L would jump to ~2 pi
-    # rho behind it): the horizon shrinks to half the remaining distance.
+    coast = lag + obs.dead_s  # the rate now keeps acting this long before the new command does
     r_now = xp.hypot(obs.xt_m - ex, obs.yt_m - ey)
-    horizon = xp.minimum(tau + 0.5 * dt, 0.5 * r_now / v)
-    theta_p = eth + tau * w_a
-    theta_m = eth + 0.5 * tau * w_a
+    horizon = xp.minimum(coast + 0.5 * dt, 0.5 * r_now / v)
+    theta_p = eth + coast * w_a
+    theta_m = eth + 0.5 * coast * w_a
     x_p = ex + v * horizon * xp.cos(theta_m)
     y_p = ey + v * horizon * xp.sin(theta_m)
-    r, phi = heading_to_target(x_p, y_p, theta_p, obs.xt_m, obs.yt_m)
+    return {"ex": ex, "ey": ey, "eth": eth, "w_a": w_a, "horizon": horizon, "x": x_p, "y": y_p, "theta": theta_p}
+
+
+def _feasible(pred: dict, obs: Obs, state: LawState, cfg: LawConfig, rho: Any, xp: Any) -> dict:
+    """Stage 2: the shortest path from the predicted pose, on the branch the UAV flies.
+
+    D membership with hysteresis (L jumps across its boundary). A UAV a hair inside D but still
+    turning towards is priced on its arc, the continuation of CS, not on the CC loop the
+    geometric test would pick (that mismatch was a livelock at r = 2 rho).
+    """
+    r, phi = heading_to_target(pred["x"], pred["y"], pred["theta"], obs.xt_m, obs.yt_m)
     p = xp.abs(phi)
-    # D membership with hysteresis (L jumps across its boundary). A UAV a hair inside D but
-    # still turning towards (entering the band) is priced on its arc, the continuation of CS,
-    # not on the CC loop the geometric test would pick (that mismatch was a livelock at r = 2 rho).
     margin = r - 2.0 * rho * xp.sin(p)
     band = cfg.region_hyst * rho
     in_d = xp.where(state.in_d, margin < band, margin < -band)
     length = path_length_as(r, phi, rho, xp.logical_and(in_d, margin < 0.0))
-    # On the low branch (target outside the turning circle, r < 2 rho) a path can be
-    # lengthened only up to 2 rho p_b; past that lies the Schur gap.
-    near = r < 2.0 * rho
+    near = r < 2.0 * rho  # on the low branch (r < 2 rho) a path stretches only to 2 rho p_b: the Schur gap
     low = xp.logical_and(near, xp.logical_not(in_d))
-    # The arrival is the entry into the disc of radius R, R / v before the centre: aiming the
-    # centre at the deadline makes UAVs of different speeds enter R (1/v_i - 1/v_j) apart.
-    lead = cfg.arrival_radius_m
-    own_epoch = now + horizon + (length - lead) / v
-
-    # Team deadline: sticky max; own epoch raised past the Schur gap if the deadline is in it.
-    base = xp.maximum(state.deadline_s, neighbour_max)
-    # Noise must not ratchet the sticky max: the own epoch counts once the deadline is set
-    # only when it exceeds it by the deadband (then fully, so the UAV is on time again).
-    own_epoch = xp.where(own_epoch > base + cfg.raise_deadband_s, own_epoch, NEG_INF)
-    cand = xp.maximum(base, own_epoch)
     gap_lo, gap_hi = length_gap(r, rho)
+    side = xp.where(phi > cfg.side_hyst_rad, 1.0, xp.where(phi < -cfg.side_hyst_rad, -1.0, state.side))
+    return {
+        "r": r,
+        "phi": phi,
+        "p": p,
+        "in_d": in_d,
+        "length": length,
+        "near": near,
+        "low": low,
+        "gap_lo": gap_lo,
+        "gap_hi": gap_hi,
+        "top": xp.maximum(gap_lo, length),  # the longest low-branch path from here
+        "side": side,
+    }
+
+
+def _team_deadline(
+    pred: dict, geo: dict, obs: Obs, neighbour_max: Any, state: LawState, cfg: LawConfig, rho: Any, xp: Any
+) -> dict:
+    """Stage 3: the team deadline E, a sticky max of the neighbours' and this UAV's own epoch.
+
+    The own epoch is the entry into the arrival disc (R / v before the centre), raised past the
+    Schur gap when the deadline lies inside it (no path has such a length). It raises the
+    deadline only on *persistent* evidence: it must exceed the deadline by the deadband for
+    ``raise_persist_s``, and then raises it to the least own epoch since the last raise; while it
+    stays over (a UAV that keeps falling behind) it raises every tick. A noisy or chattering
+    estimate drops below the deadline within a few ticks of a raise and must persist again: its
+    peaks never enter the sticky max. The first value (no deadline yet) is taken at once.
+    """
+    v, now = obs.speed_m_s, obs.now_s
+    lead = cfg.arrival_radius_m
+    horizon, length = pred["horizon"], geo["length"]
+    own_epoch = now + horizon + (length - lead) / v
+    base = xp.maximum(state.deadline_s, neighbour_max)
+    above = own_epoch > base + cfg.raise_deadband_s
+    cand = xp.maximum(base, xp.where(above, own_epoch, NEG_INF))
     need = v * (cand - now - horizon) + lead
-    top = xp.maximum(gap_lo, length)  # the longest low-branch path from here
-    in_gap = xp.logical_and(xp.logical_and(low, top + v * cfg.gap_tol_s < need), need < gap_hi)
+    in_gap = xp.logical_and(xp.logical_and(geo["low"], geo["top"] + v * cfg.gap_tol_s < need), need < geo["gap_hi"])
     # A loop-sized raise must reach the whole team before anyone commits (it takes up to
     # settle_s to cross the graph): closer to the commit than that, part of the team would
-    # arrive and the rest loop. Too late to take the team round: commit now instead.
-    window = cfg.lock_T_s + cfg.settle_s + 2.0 * dt if cfg.lock_T_s > 0 else float("-inf")
+    # arrive and the rest loop. Too late to take the team round: commit instead (stage 4).
+    window = cfg.lock_T_s + cfg.settle_s + 2.0 * cfg.dt_s if cfg.lock_T_s > 0 else float("-inf")
     heard_before = state.heard_s < float("inf")
     gap_too_late = xp.logical_and(xp.logical_and(in_gap, heard_before), base - now < window)
     in_gap = xp.logical_and(in_gap, xp.logical_not(gap_too_late))
-    own_epoch = xp.where(in_gap, now + horizon + (gap_hi - lead) / v + 1e-6, own_epoch)
-    # A locked UAV (see below) keeps its own epoch out of the team deadline: in the last
-    # instants the coast prediction can pass the target and L jumps to ~2 pi rho. It unlocks
-    # and speaks again only once its deadline is ``unlock_s`` past (it missed).
+    own_epoch = xp.where(in_gap, now + horizon + (geo["gap_hi"] - lead) / v + 1e-6, own_epoch)
+    # A locked UAV keeps its own epoch out (in the last instants the coast prediction can pass
+    # the target and L jumps); it speaks again only once its deadline is ``unlock_s`` past.
     missed = xp.logical_and(state.locked, now > state.lock_deadline_s + cfg.unlock_s)
     locked_prev = xp.logical_and(state.locked, xp.logical_not(missed))
-    own_epoch = xp.where(locked_prev, NEG_INF, own_epoch)
-    deadline = xp.maximum(xp.maximum(state.deadline_s, neighbour_max), own_epoch)
+    over = xp.logical_and(own_epoch > base + cfg.raise_deadband_s, xp.logical_not(locked_prev))
+    started = state.over_since_s < float("inf")
+    over_since = xp.where(over, xp.where(started, state.over_since_s, now), float("inf"))
+    over_min = xp.where(over, xp.where(started, xp.minimum(state.over_min_s, own_epoch), own_epoch), float("inf"))
+    first = base == NEG_INF
+    persistent = xp.logical_and(over, xp.logical_or(now - over_since >= cfg.raise_persist_s, first))
+    raised = xp.where(persistent, xp.where(first, own_epoch, over_min), NEG_INF)
+    deadline = xp.maximum(base, raised)
+    return {
+        "deadline": deadline,
+        "own_raise": xp.where(base > NEG_INF, xp.maximum(raised - base, 0.0), 0.0),
+        "over_since": over_since,  # still over after a raise: a UAV that keeps falling behind raises at once
+        "over_min": xp.where(persistent, float("inf"), over_min),
+        "gap_too_late": gap_too_late,
+        "locked_prev": locked_prev,
+        "heard_before": heard_before,
+    }
 
-    use = xp.where(locked_prev, state.lock_deadline_s, deadline)
-    slack = use - now - horizon - (length - lead) / v  # > 0: early, must lose this much time
 
-    # Side of the target with hysteresis (phi ~ 0 must not flip the turn direction).
-    side = xp.where(phi > cfg.side_hyst_rad, 1.0, xp.where(phi < -cfg.side_hyst_rad, -1.0, state.side))
+def _commit(
+    pred: dict, geo: dict, team: dict, obs: Obs, neighbour_max: Any, state: LawState, cfg: LawConfig, xp: Any
+) -> dict:
+    """Stage 4: commit (terminal lock) on the shared deadline, and whether a crossing counts.
 
-    need = v * (use - now - horizon - cfg.margin_s) + lead
-    # Committed: never into the Schur gap (no loop: the team will not wait for it), and at the
-    # very end home along the optimal path; a few ms of slack are not worth the bearing offsets
-    # that absorbing them takes at short range (they make it miss the disc).
-    need = xp.where(xp.logical_and(locked_prev, near), xp.minimum(need, gap_lo), need)
-    homing = xp.logical_and(locked_prev, length / v < cfg.home_T_s)
-    need = xp.where(homing, xp.minimum(need, length), need)
+    Once the team deadline is less than ``lock_T_s`` away (and the UAV is not late), it is
+    frozen: no raise made or followed. The deadline is shared, so the team commits together.
+    Never before the consensus has had time to bring the max from the far end of the graph
+    (``settle_s`` after first hearing the team). Until a UAV has heard its team its deadline is
+    only its own: no lock, no arrival. Once heard, always.
+    """
+    v, now, lead = obs.speed_m_s, obs.now_s, cfg.arrival_radius_m
+    locked_prev, heard_before = team["locked_prev"], team["heard_before"]
+    use = xp.where(locked_prev, state.lock_deadline_s, team["deadline"])
+    to_go = pred["horizon"] + (geo["length"] - lead) / v
+    slack = use - now - to_go  # > 0: early, must lose this much time
+    heard = xp.logical_or(xp.logical_or(neighbour_max > NEG_INF, not cfg.expect_peers), heard_before)
+    heard_s = xp.where(xp.logical_and(heard, xp.logical_not(heard_before)), now, state.heard_s)
+    settled = now - heard_s >= cfg.settle_s
+    due = xp.logical_and(use - now < cfg.lock_T_s, slack > -cfg.lock_slack_s) if cfg.lock_T_s > 0 else False
+    lock_now = xp.logical_and(
+        xp.logical_or(due, team["gap_too_late"]),
+        xp.logical_and(xp.logical_and(xp.logical_not(locked_prev), heard), settled),
+    )
+    counts = xp.logical_and(
+        (use - now) <= (geo["length"] - lead) / v + cfg.count_tol_s, xp.logical_or(heard, locked_prev)
+    )
+    return {
+        "use": use,
+        "slack": slack,
+        "heard_s": heard_s,
+        "locked": xp.logical_or(locked_prev, lock_now),
+        "lock_deadline": xp.where(lock_now, use, state.lock_deadline_s),
+        "counts": counts,
+    }
+
+
+def _steer(
+    pred: dict, geo: dict, team: dict, com: dict, obs: Obs, state: LawState, cfg: LawConfig, rho: Any, xp: Any
+) -> tuple[Any, Any]:
+    """Stage 5: the bearing p_d whose optimal path is the length left, and the yaw rate to hold it.
+
+    omega = sat(omega_ff + k_eff * sigma * (p - p_d)): the feed-forward equals omega* along the
+    path, the P term opens the bearing of an early UAV. Three bounds:
+
+    - *Committed* UAVs never stretch into the Schur gap and home along the optimal path.
+    - *Cliff guard*: on the low branch near p_b = asin(r / 2 rho) the bearing never opens
+      further (the target would drop inside the turning circle: a forced loop).
+    - *Holding pattern*: an early UAV loses time on a circle of ``loiter_radius_rho`` rho round
+      its target, never by flying away: the bearing is capped at pi/2 (tangent) on the circle,
+      less outside it (closing in), more inside. The cap falls away by itself when the length
+      left fits a bearing below it: the UAV leaves the circle at the right moment.
+    """
+    v, wbar, now, dt = obs.speed_m_s, obs.wbar_rad_s, obs.now_s, cfg.dt_s
+    r, p, side, near, low = geo["r"], geo["p"], geo["side"], geo["near"], geo["low"]
+    locked_prev = team["locked_prev"]
+    need = v * (com["use"] - now - pred["horizon"] - cfg.margin_s) + cfg.arrival_radius_m
+    need = xp.where(xp.logical_and(locked_prev, near), xp.minimum(need, geo["gap_lo"]), need)
+    homing = xp.logical_and(locked_prev, geo["length"] / v < cfg.home_T_s)
+    need = xp.where(homing, xp.minimum(need, geo["length"]), need)
     l_pi = path_length(r, PI + 0.0 * r, rho)
     p_d = bearing_for_length(r, need, rho, state.p_guess, l_pi_m=l_pi)
-    # Cliff guard: on the low branch with the bearing near p_b = asin(r / 2 rho), opening it
-    # further drops the target inside the turning circle (L jumps by ~2 pi rho: a forced
-    # loop). Never open the bearing there; arrive up to gap_tol_s early instead.
     p_b = xp.arcsin(xp.clip(r / (2.0 * rho), 0.0, 1.0))
-    cliff = xp.logical_and(xp.logical_and(low, p_b - p < cfg.cliff_rad), need < top + v * cfg.gap_tol_s)
+    cliff = xp.logical_and(xp.logical_and(low, p_b - p < cfg.cliff_rad), need < geo["top"] + v * cfg.gap_tol_s)
     p_d = xp.where(xp.logical_and(cliff, p < PI - p_b), xp.minimum(p_d, p), p_d)  # not on the high branch
-    reachable = need < l_pi
+    hold_r = cfg.loiter_radius_rho * rho
+    p_cap = xp.clip(0.5 * PI + 0.5 * PI * (hold_r - r) / rho, 0.0, PI)
+    capped = p_d > p_cap
+    p_d = xp.where(capped, p_cap, p_d)
+    reachable = xp.logical_or(need < l_pi, capped)
     ramp = xp.clip(p_d / cfg.ff_ramp_rad, 0.0, 1.0)
     omega_ff = xp.where(reachable, side * wbar * ramp, 0.0)
     k_eff = cfg.k_theta if dt <= 0.0 else min(cfg.k_theta, 0.5 / dt)
     omega_p = xp.clip(omega_ff + k_eff * side * (p - p_d), -wbar, wbar)
-    omega = xp.where(in_d, -side * wbar, omega_p)
-    # Until a UAV has heard its team its deadline is only its own: no lock, no arrival. Once
-    # heard, always: a team that later loses its peers still arrives.
-    heard = xp.logical_or(xp.logical_or(neighbour_max > NEG_INF, not cfg.expect_peers), heard_before)
-    heard_s = xp.where(xp.logical_and(heard, xp.logical_not(heard_before)), now, state.heard_s)
-    # Commit on the shared deadline (not on the own T) so that the team commits together; a
-    # late UAV first raises the deadline (it does, by the deadband, every tick) and commits then.
-    # Never before the consensus has had time to bring the max from the far end of the graph
-    # (two short-range UAVs would otherwise commit to their own deadline and arrive alone).
-    settled = now - heard_s >= cfg.settle_s
-    due = xp.logical_and(use - now < cfg.lock_T_s, slack > -cfg.lock_slack_s) if cfg.lock_T_s > 0 else False
-    lock_now = xp.logical_and(
-        xp.logical_or(due, gap_too_late),
-        xp.logical_and(xp.logical_and(xp.logical_not(locked_prev), heard), settled),
-    )
-    locked = xp.logical_or(locked_prev, lock_now)
-    lock_deadline = xp.where(lock_now, use, state.lock_deadline_s)
-    counts = xp.logical_and((use - now) <= (length - lead) / v + cfg.count_tol_s, xp.logical_or(heard, locked))
-    new = LawState(
-        synced=xp.abs(slack) < 0.05,
-        side=side,
-        in_d=in_d,
-        deadline_s=deadline,
-        locked=locked,
-        heard_s=heard_s,
-        lock_deadline_s=lock_deadline,
-        omega_act=w_a,
-        omega_cmd=omega,
-        est_x=ex,
-        est_y=ey,
-        est_th=eth,
-        p_guess=p_d,
-    )
-    return omega, deadline, new, counts
+    return xp.where(geo["in_d"], -side * wbar, omega_p), p_d
+
+
+def _monitor(team: dict, com: dict, obs: Obs, state: LawState, cfg: LawConfig, xp: Any) -> dict:
+    """Convergence monitor: a team deadline that keeps receding is reported, not flown for ever.
+
+    Over windows of ``converge_window_s``, the rise of the deadline is compared with the window:
+    a converging team's deadline rises by a loop at most (a few s) and then holds; one that
+    rises by most of the window keeps receding as fast as time passes (the team orbits).
+    ``receding_s`` > 0 says so, with how much of it this UAV's own epoch raised
+    (``receding_own_s``): the cause is here, or with the neighbours.
+    """
+    now, deadline = obs.now_s, team["deadline"]
+    w = cfg.converge_window_s
+    started = xp.logical_and(state.watch_s > NEG_INF, state.watch_deadline_s > NEG_INF)
+    own = state.own_raise_s + team["own_raise"]
+    done = xp.logical_and(started, now - state.watch_s >= w)
+    rise = deadline - state.watch_deadline_s
+    bad = xp.logical_and(done, rise > 0.8 * w) if w > 0 else False
+    settled = now - com["heard_s"] >= cfg.settle_s
+    restart = xp.logical_and(xp.logical_or(done, xp.logical_not(started)), settled)
+    return {
+        "watch_s": xp.where(restart, xp.where(deadline > NEG_INF, now, NEG_INF), state.watch_s),
+        "watch_deadline_s": xp.where(restart, deadline, state.watch_deadline_s),
+        "own_raise_s": xp.where(restart, 0.0, own),
+        "receding_s": xp.where(bad, rise, xp.where(done, 0.0, state.receding_s)),
+        "receding_own_s": xp.where(bad, own, xp.where(done, 0.0, state.receding_own_s)),
+    }
 
 
 def hold_value(obs: Obs, state: LawState, cfg: LawConfig, resume_s: float) -> tuple[Any, LawState]:
@@ -333,6 +489,12 @@ def hold_value(obs: Obs, state: LawState, cfg: LawConfig, resume_s: float) -> tu
         state, deadline_s=deadline, locked=False, omega_act=0.0, omega_cmd=0.0, est_x=nan, est_y=nan, est_th=nan
     )
     return deadline, new
+
+
+def receding_cause(receding_s: float, receding_own_s: float, window_s: float) -> str:
+    """The one-line reason of a UAV whose monitor fired (``LawState.receding_s`` > 0)."""
+    who = "its own epoch (it cannot make the deadline)" if receding_own_s > 0.5 * receding_s else "its neighbours"
+    return f"not converging: the team deadline receded {receding_s:.1f} s in {window_s:g} s, raised by {who}"
 
 
 LAWS = {"paper": paper_step, "robust": robust_step}

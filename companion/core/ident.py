@@ -1,0 +1,145 @@
+"""Online identification of the turn response: what the vehicle does with the yaw rate it is told.
+
+The law steers the *course* (the direction of travel) with a commanded yaw rate. Between the
+two lie the autopilot's yaw-rate loop and, on a multicopter, its velocity loop (the velocity
+vector follows the nose); neither is known to the user, neither is first order, and both change
+with battery and wind. The law needs only a first-order-plus-dead-time (FOPDT) summary of it,
+``course rate = lag(tau_s) of the command, delayed by dead_s``, to predict where its commands
+start to act and to bound its gain.
+
+Method: an output-error model bank. Each candidate (tau, dead) on a fixed grid is driven by the
+commands alone (never by the measurements, so measurement noise does not bias it) and predicts
+the course change of every control period; each candidate's squared prediction error is summed
+with a forgetting factor. The estimate is the candidate of least error, refined between grid
+points by a parabola. Two rules keep it honest:
+
+- *Only excitation teaches.* A period in which the candidates' predictions agree (a steady
+  turn, a straight line) says nothing about the lag; it neither adds error nor forgets old
+  evidence, so what a turn taught survives a long straight.
+- *The prior decides a tie.* The belief (``[vehicle]``, or the default) enters as a penalty
+  proportional to the best candidate's own error: with no evidence the prior wins, with clear
+  evidence the data does.
+
+Inputs: the measured course (rad, any frame, the law's ENU), the command that was held over the
+period ending now (rad/s), the period (s). Units in names. Arrays of N UAVs (numpy only: the bank
+is N x candidates; the companion calls it with N = 1).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+TAUS_S = (0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5, 0.6, 0.7, 0.8, 1.0, 1.2)
+DEAD_TICKS = (0, 1, 2, 3, 4, 5, 6)
+
+
+@dataclass(frozen=True)
+class IdentConfig:
+    """How the turn response is identified."""
+
+    dt_s: float = 0.02  # the control period the bank is stepped at
+    prior_lag_s: float = 0.3  # belief before any evidence
+    prior_dead_s: float = 0.0
+    memory_s: float = 8.0  # forgetting time constant, counted over excited periods only
+    prior_weight: float = 0.05  # penalty per (log-lag unit)^2, relative to the best error
+    excitation_rad: float = 2e-4  # candidates disagreeing by less than this per period: no evidence
+
+
+@dataclass
+class IdentState:
+    """The model bank of N UAVs (arrays)."""
+
+    rate: np.ndarray  # (N, T, D) each candidate's modelled course rate [rad/s]
+    history: np.ndarray  # (N, max dead + 1) past commands, newest first [rad/s]
+    cost: np.ndarray  # (N, T, D) forgotten sum of squared course errors [rad^2]
+    course_prev: np.ndarray  # (N,) last measured course [rad] (NaN: none yet)
+    lag_s: np.ndarray  # (N,) current estimate of tau
+    dead_s: np.ndarray  # (N,) current estimate of the dead time
+    evidence: np.ndarray  # (N,) excited periods seen
+
+    @staticmethod
+    def initial(n: int, cfg: IdentConfig) -> IdentState:
+        t, d = len(TAUS_S), len(DEAD_TICKS)
+        return IdentState(
+            rate=np.zeros((n, t, d)),
+            history=np.zeros((n, max(DEAD_TICKS) + 1)),
+            cost=np.zeros((n, t, d)),
+            course_prev=np.full(n, np.nan),
+            lag_s=np.full(n, cfg.prior_lag_s),
+            dead_s=np.full(n, cfg.prior_dead_s),
+            evidence=np.zeros(n, dtype=np.int64),
+        )
+
+
+def _penalty(cfg: IdentConfig) -> np.ndarray:
+    """(T, D) prior penalty shape: squared log distance of the lag, dead time in lag units."""
+    eps = 0.05
+    taus = np.asarray(TAUS_S)[:, None]
+    dead = np.asarray(DEAD_TICKS)[None, :] * cfg.dt_s
+    lag_term = np.log((taus + eps) / (cfg.prior_lag_s + eps)) ** 2
+    dead_term = np.log((dead + eps) / (cfg.prior_dead_s + eps)) ** 2
+    return lag_term + 0.5 * dead_term
+
+
+def update(state: IdentState, course_rad: np.ndarray, omega_held: np.ndarray, cfg: IdentConfig) -> IdentState:
+    """One control period: the course measured now, the command held over the period that ended."""
+    dt = cfg.dt_s
+    taus = np.asarray(TAUS_S)
+    a = np.exp(-dt / np.maximum(taus, 1e-9))  # (T,) per-period decay (0 for tau = 0)
+    keep = np.where(taus > 0, taus * (1.0 - a), 0.0)
+    history = np.concatenate([np.asarray(omega_held, dtype=float)[:, None], state.history[:, :-1]], axis=1)
+    u = history[:, list(DEAD_TICKS)][:, None, :]  # (N, 1, D): the command each dead time sees now
+    w = state.rate
+    dtheta = u * dt + (w - u) * keep[None, :, None]  # (N, T, D) predicted course change
+    rate = u + (w - u) * a[None, :, None]
+    course = np.asarray(course_rad, dtype=float)
+    seen = np.isfinite(state.course_prev)
+    meas = np.where(seen, course - np.where(seen, state.course_prev, 0.0), 0.0)
+    err = np.angle(np.exp(1j * (meas[:, None, None] - dtheta)))
+    spread = dtheta.max(axis=(1, 2)) - dtheta.min(axis=(1, 2))
+    excited = seen & (spread > cfg.excitation_rad)
+    lam = math.exp(-dt / cfg.memory_s)
+    cost = np.where(excited[:, None, None], lam * state.cost + err * err, state.cost)
+    evidence = state.evidence + excited
+    lag, dead = _estimate(cost, evidence, cfg)
+    return IdentState(rate, history, cost, course, lag, dead, evidence)
+
+
+def _estimate(cost: np.ndarray, evidence: np.ndarray, cfg: IdentConfig) -> tuple[np.ndarray, np.ndarray]:
+    n = cost.shape[0]
+    best = cost.reshape(n, -1).min(axis=1)
+    j = cost + cfg.prior_weight * best[:, None, None] * _penalty(cfg)[None]
+    flat = j.reshape(n, -1).argmin(axis=1)
+    ti, di = np.unravel_index(flat, j.shape[1:])
+    taus = np.asarray(TAUS_S)
+    # Parabola through the neighbours on the lag axis (the grid is uneven: use the real abscissae).
+    lo, hi = np.clip(ti - 1, 0, len(taus) - 1), np.clip(ti + 1, 0, len(taus) - 1)
+    rows = np.arange(n)
+    y0, y1, y2 = j[rows, lo, di], j[rows, ti, di], j[rows, hi, di]
+    x0, x1, x2 = taus[lo], taus[ti], taus[hi]
+    inner = (lo < ti) & (ti < hi)
+    den = (x0 - x1) * (x0 - x2) * (x1 - x2)
+    den = np.where(inner & (np.abs(den) > 1e-12), den, 1.0)
+    pa = (x2 * (y1 - y0) + x1 * (y0 - y2) + x0 * (y2 - y1)) / den
+    pb = (x2 * x2 * (y0 - y1) + x1 * x1 * (y2 - y0) + x0 * x0 * (y1 - y2)) / den
+    vertex = np.where(inner & (pa > 0), -pb / (2.0 * np.where(pa > 0, pa, 1.0)), x1)
+    lag = np.clip(vertex, x0, x2)
+    dead = np.asarray(DEAD_TICKS)[di] * cfg.dt_s
+    none = evidence == 0
+    return np.where(none, cfg.prior_lag_s, lag), np.where(none, cfg.prior_dead_s, dead)
+
+
+def restart(state: IdentState) -> IdentState:
+    """After a hover (the vehicle did not fly the commands): keep the evidence, forget the course."""
+    return IdentState(
+        np.zeros_like(state.rate),
+        np.zeros_like(state.history),
+        state.cost,
+        np.full_like(state.course_prev, np.nan),
+        state.lag_s,
+        state.dead_s,
+        state.evidence,
+    )
