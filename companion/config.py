@@ -484,10 +484,6 @@ def _validate(cfg: MissionConfig) -> None:
     if box is not None:
         if not (box.x_min_m < box.x_max_m and box.y_min_m < box.y_max_m and box.z_max_m > 0):
             raise ConfigError("arena: needs x_min_m < x_max_m, y_min_m < y_max_m and z_max_m > 0")
-        for i, u in enumerate(cfg.uavs):
-            for what, x, y in (("start", u.x_m, u.y_m), ("target", u.target_x_m, u.target_y_m)):
-                if not box.contains(x, y):
-                    raise ConfigError(f"uav[{i}]: its {what} ({x}, {y}) is outside the arena {box}")
     if k.graph == "edges":
         for j, (a_id, b_id) in enumerate(k.edges):
             for x in (a_id, b_id):

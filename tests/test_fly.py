@@ -17,8 +17,7 @@ def sitl_mission(tmp: Path) -> Path:
     """Table I set 1 with the quadrotor response the fake flies (0.2 s lags) and R = 5 cm."""
     text = (ROOT / "mission_configs" / "table1_set1.toml").read_text()
     for old, new in (
-        ("yaw_rate_lag_s = 0.0", "yaw_rate_lag_s = 0.2"),
-        ("velocity_lag_s = 0.0", "velocity_lag_s = 0.2"),
+        ("[sim]\n", "[vehicle]\nyaw_rate_lag_s = 0.2\nvelocity_lag_s = 0.2\n\n[sim]\n"),  # the belief
         ("arrival_radius_m = 0.01", "arrival_radius_m = 0.05"),
     ):
         assert old in text
