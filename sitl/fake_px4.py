@@ -2,7 +2,7 @@
 
 The real MAVSDK v4 drives it exactly as it drives PX4 SITL. Instance I uses system id I + 1 and
 sends from 127.0.0.1:14580+I to 127.0.0.1:14540+I (``udpin://0.0.0.0:14540+I`` connects), plus
-a ground-station link from 18570+I to 14550. What it reproduces (PLATFORM.md):
+a ground-station link from 18570+I to 14550. What it reproduces:
 
 - HEARTBEAT 1 Hz (MAV_AUTOPILOT_PX4, MAV_TYPE_QUADROTOR, PX4 custom_mode, armed flag);
   SYS_STATUS with sensor health and PREARM_CHECK; EXTENDED_SYS_STATE; LOCAL_POSITION_NED,

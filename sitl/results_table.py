@@ -12,7 +12,7 @@ from sitl.kinematic import run
 
 CONFIGS = Path(__file__).resolve().parents[1] / "mission_configs"
 SIX = ["sim1_group1", "sim1_group2", "sim1_group3", "sim1_group4", "table1_set1", "table1_set2"]
-# The flight-like condition of ALGORITHM.md (what an earlier robust prototype was measured in).
+# The flight-like condition (what an earlier robust prototype was measured in).
 DISTURBED = [
     "control.rate_hz=50",
     "comms.delay_s=0.1",

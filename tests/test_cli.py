@@ -38,7 +38,7 @@ def test_sim_json_is_exactly_one_object_and_plots(tmp_path: Path) -> None:
     assert KEYS <= set(obj)
     assert obj["engine"] == "kinematic" and obj["n"] == 2 and obj["ok"] is True
     assert {"id", "T0_s", "t_arrive_s", "r_at_first_m"} <= set(obj["uavs"][0])
-    assert abs(obj["max_T0_s"] - 19.7690) < 1e-3  # shared/reference/scenarios.md
+    assert abs(obj["max_T0_s"] - 19.7690) < 1e-3  # the reference value of Table I set 2
     for name in ("trajectories", "virtual_time", "distance", "control"):
         png = tmp_path / f"{name}.png"
         assert png.stat().st_size > 10_000 and png.read_bytes()[:4] == b"\x89PNG"

@@ -55,7 +55,7 @@ def test_avoidance_triggers_head_on_not_diverging() -> None:
 
 
 def test_theorem3_counterexample_lower_bound() -> None:
-    # ALGORITHM.md: A = (0,0,0,1,1,3,0), B = (0,10,0,1,1,1,10); B cannot arrive at t = 3.
+    # Counterexample to Theorem 3: A = (0,0,0,1,1,3,0), B = (0,10,0,1,1,1,10); B cannot arrive at t = 3.
     r = np.array([3.0, 1.0])
     phi = np.zeros(2)
     t0, lb = lower_bound(r, phi, np.ones(2), np.ones(2))

@@ -15,7 +15,7 @@ from companion.core.dubins import path_length_as
 from companion.dubins import bearing_for_length, in_region, length_gap, path_length
 from sitl.reference_dubins import relaxed_length
 
-REF = Path(__file__).resolve().parent / "data" / "relaxed_dubins_points.csv"  # copy of shared/reference
+REF = Path(__file__).resolve().parent / "data" / "relaxed_dubins_points.csv"  # brute-force reference points
 
 
 @pytest.mark.parametrize("rho", [0.5, 1.0, 2.0])

@@ -1,6 +1,6 @@
 """Relaxed Dubins geometry: shortest curvature-bounded path to a point, terminal heading free.
 
-Polar state of a UAV relative to its target (ALGORITHM.md conventions): distance ``r_m`` and
+Polar state of a UAV relative to its target: distance ``r_m`` and
 bearing ``phi_rad = wrap(atan2(y_d - y, x_d - x) - theta)`` in (-pi, pi]; ``phi > 0`` means the
 target is on the left. ``rho_m`` is the minimum turn radius v / wbar. Everything is mirror
 symmetric, so the formulas use ``p = |phi|`` and a left turn towards the target.

@@ -1,4 +1,4 @@
-"""How simultaneous an arrival was, and the best any law could do (ALGORITHM.md, "Measuring").
+"""How simultaneous an arrival was, and the best any law could do.
 
 All from the true state. At the first counted arrival, with d_i the distance of UAV i to its
 target and R the arrival radius: spread_m = max_i d_i - R (two UAVs: the paper's |r1 - r2|) and

@@ -3,7 +3,7 @@
 - Telemetry arrives through the synchronous plugins' callbacks (MAVSDK's threads) and is kept
   as *latest value + receive time*: no queue, so the control loop never reads a stale sample.
 - Setpoints go through the synchronous offboard call on a dedicated one-thread executor: slow
-  awaited plugin calls elsewhere (parameter time-outs) cannot stall it (PLATFORM.md: the shared
+  awaited plugin calls elsewhere (parameter time-outs) cannot stall it (measured: the shared
   pool did, for 9 s).
 - Everything else (arm, takeoff, modes, params) uses the asyncio plugins.
 - ``hold_now()`` is safe to call from any thread: the watchdog uses it when the loop is stuck.
