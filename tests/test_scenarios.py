@@ -79,7 +79,7 @@ def test_crossing_needs_avoidance(sets: list[str]) -> None:
 
 
 def test_premature_crossing_is_a_fly_through_for_the_robust_law(tmp_path: Path) -> None:
-    """ALGORITHM.md: a UAV 0.1 m from its target heading at it cannot avoid crossing."""
+    """A UAV 0.1 m from its target heading at it cannot avoid crossing."""
     text = (CONFIGS / "table1_set1.toml").read_text()
     old = "x_m = 9.370000\ny_m = 1.950000\ntheta_rad = 3.120000"
     assert old in text
