@@ -82,17 +82,23 @@ class Vehicle:
 
     Optional. Absent (or a key unset) the companion starts from ``DEFAULT_BELIEF_LAG_S`` and
     identifies the response in flight (:mod:`companion.core.ident`); it never assumes an ideal
-    vehicle. ``yaw_rate_lag_s + velocity_lag_s`` is the course lag the prior stands for.
+    vehicle. A believed ``velocity_lag_s`` is led away in the setpoint
+    (:mod:`companion.core.setpoint`), so the course lag the prior stands for is the yaw lag.
     """
 
     yaw_rate_lag_s: float | None = None
     velocity_lag_s: float | None = None
     dead_time_s: float | None = None
 
+    def velocity_lead_s(self) -> float:
+        """The setpoint's lead: the believed velocity-loop lag (none when nothing is believed)."""
+        return self.velocity_lag_s or 0.0
+
     def prior_lag_s(self) -> float:
+        """The course lag the identification starts from: what the lead leaves of the belief."""
         if self.yaw_rate_lag_s is None and self.velocity_lag_s is None:
             return DEFAULT_BELIEF_LAG_S
-        return (self.yaw_rate_lag_s or 0.0) + (self.velocity_lag_s or 0.0)
+        return (self.yaw_rate_lag_s or 0.0) + (self.velocity_lag_s or 0.0) - self.velocity_lead_s()
 
 
 DEFAULT_BELIEF_LAG_S = 0.3  # a multicopter's course lag when nobody says otherwise

@@ -39,6 +39,7 @@ from companion import clock
 from companion.config import MissionConfig, ident_config, law_config
 from companion.core import ident
 from companion.core.law import LawState, Obs, hold_value, receding_cause, step
+from companion.core.setpoint import body_velocity
 from companion.io.autopilot import Autopilot, Pose
 from companion.io.flightlog import FlightLog
 from companion.io.peers import PeerLink
@@ -343,6 +344,7 @@ class Node:
         icfg = ident_config(cfg)
         istate = ident.IdentState.initial(1, icfg)
         omega_prev = 0.0  # the command held over the period that ends at this tick
+        lead_s = cfg.vehicle.velocity_lead_s()  # the course follows the nose (core/setpoint.py)
         next_ident_log = 5.0
         period = 1.0 / cfg.control.rate_hz
         radius = cfg.mission.arrival_radius_m
@@ -403,7 +405,10 @@ class Node:
                     receding_cause(float(lstate.receding_s), float(lstate.receding_own_s), lcfg.converge_window_s)
                 )
             down = self._down(pose)
-            await self.ap.send_setpoint(u.speed_m_s, down, float(omega))
+            nose_rate = self.ap.yaw_rate_enu_rad_s()  # the gyro; else the law's model of it
+            nose_rate = float(lstate.omega_act) if nose_rate is None else nose_rate
+            forward, left = body_velocity(u.speed_m_s, nose_rate, lead_s)
+            await self.ap.send_setpoint(forward, down, float(omega), left)
             sent_m = time.monotonic()
             self.last_setpoint_m = sent_m
             self.peers.publish(float(value), cfg.control.law, "fly")

@@ -133,18 +133,6 @@ def plant_params(cfg: MissionConfig) -> PlantParams:
     )
 
 
-def velocity_lead_s(cfg: MissionConfig) -> float:
-    """The setpoint lead the companion would use: the belief, else what PX4 would tell it.
-
-    ``companion fly`` reads MPC_XY_VEL_P_ACC from the autopilot (lead 1 / P); here the plant's
-    ``vel_p_1_s`` plays that parameter. A first-order plant has no such parameter: the lead is
-    the belief's ``velocity_lag_s`` or none.
-    """
-    if cfg.vehicle.velocity_lag_s is not None:
-        return cfg.vehicle.velocity_lag_s
-    return 1.0 / cfg.plant.vel_p_1_s if cfg.plant.model == "px4" else 0.0
-
-
 def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> SimResult:
     """Fly the mission in the kinematic world; returns the summary of ``companion sim --json``.
 
@@ -167,7 +155,8 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
     rho = v_cmd / wbar
     plant = Plant(plant_params(cfg), x0, y0, th0, v_cmd, seed=cfg.sim.seed + 1)
     w_cmd = np.zeros(n)
-    lead_s = velocity_lead_s(cfg)
+    fwd, left = v_cmd.copy(), np.zeros(n)
+    lead_s = cfg.vehicle.velocity_lead_s()
     lcfg = law_config(cfg)
     icfg = ident_config(cfg)
     istate = ident.IdentState.initial(n, icfg)
@@ -226,9 +215,10 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
             w_cmd = np.where(active, omega, 0.0)
             counts = np.broadcast_to(cnt, (n,)) & active
             net.send(k, now, np.broadcast_to(value, (n,)), active)
-        # The plant: the shaped body velocity (setpoint.body_velocity, as the companion sends
-        # it), the yaw rate commanded; stopped UAVs hover.
-        fwd, left = body_velocity(v_cmd, w_cmd, lead_s)
+            # The setpoint as the companion sends it: led by the nose's measured yaw rate
+            # (setpoint.body_velocity), held for the period.
+            fwd, left = body_velocity(v_cmd, plant.rate, lead_s)
+        # The plant flies the held setpoint; stopped UAVs hover.
         plant.step(dt, np.where(active, fwd, 0.0), np.where(active, left, 0.0), w_cmd)
         x, y = plant.p1, plant.p2
         robot_steps += int(active.sum())

@@ -290,9 +290,15 @@ def _feasible(pred: dict, obs: Obs, state: LawState, cfg: LawConfig, rho: Any, x
     """
     r, phi = heading_to_target(pred["x"], pred["y"], pred["theta"], obs.xt_m, obs.yt_m)
     p = xp.abs(phi)
-    margin = r - 2.0 * rho * xp.sin(p)
+    margin = r - 2.0 * rho * xp.sin(p)  # < 0: the target is inside the circle the UAV turns on
+    # How far inside: (rho^2 - |target - centre|^2) / 2 rho = -r margin / 2 rho ~ rho - |t - c|, in
+    # metres at every range (margin itself grows as 1 / r for the same depth). The arc still
+    # reaches the arrival disc while the depth is below R: deeper, a loop is needed. Entered as
+    # soon as the arc misses the disc (a band there is an orbit that passes the disc for ever),
+    # left once the target is ``region_hyst`` rho outside the circle (no chatter).
+    depth = -r * margin / (2.0 * rho) - cfg.arrival_radius_m
     band = cfg.region_hyst * rho
-    in_d = xp.where(state.in_d, margin < band, margin < -band)
+    in_d = xp.where(state.in_d, depth > -band, depth > 0.0)
     length = path_length_as(r, phi, rho, xp.logical_and(in_d, margin < 0.0))
     near = r < 2.0 * rho  # on the low branch (r < 2 rho) a path stretches only to 2 rho p_b: the Schur gap
     low = xp.logical_and(near, xp.logical_not(in_d))

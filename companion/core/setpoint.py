@@ -5,14 +5,18 @@ follows the nose only through the autopilot's velocity loop (PX4: a PID of about
 MPC_XY_VEL_P_ACC = 0.56 s; a first-order lag tau_v in the simple model), so the course lags
 the nose and the speed drops in a turn. The law wants a unicycle: speed v along the course,
 course rate omega. With the loop's time constant ``lead_s`` known, adding ``lead_s`` times the
-wanted acceleration (omega x v, to the left for omega > 0) to the setpoint gives it:
+acceleration the *nose* asks for (omega_nose x v, to the left for omega_nose > 0) gives it:
 
-    forward = v,   left = lead_s * omega * v          (body frame of the nose, ENU sense)
+    forward = v,   left = lead_s * omega_nose * v     (body frame of the nose, ENU sense)
 
-In a steady turn a first-order loop then lags the (rotated, longer) setpoint by exactly the
-lead angle and settles on speed v along the nose. With ``lead_s`` = 0 it is the plain command.
-A wrong ``lead_s`` leaves a residual lag, which the identification (:mod:`companion.core.ident`)
-measures and the law compensates. Pure, scalar or array.
+A first-order loop then keeps the velocity on the nose at speed v, in the turn and in the
+transients: the course responds to the command exactly as the nose does (the yaw-rate loop),
+one first-order response the identification (:mod:`companion.core.ident`) fits. omega_nose is
+the *measured* yaw rate (the gyro), not the command: led by the command, the course would run
+ahead of the nose in every change of turn and then fall back, a response no single lag fits
+(measured: identified lags of 0.0-0.17 s for a 0.2 s yaw loop, and 0.12 s arrival spreads).
+With ``lead_s`` = 0 it is the plain command; a wrong ``lead_s`` leaves a residual lag, which
+the identification measures and the law compensates. Pure, scalar or array.
 """
 
 from __future__ import annotations
@@ -20,6 +24,6 @@ from __future__ import annotations
 from typing import Any
 
 
-def body_velocity(speed_m_s: Any, omega_rad_s: Any, lead_s: Any) -> tuple[Any, Any]:
-    """(forward, left) body velocity [m/s] for yaw rate ``omega`` (ENU, counter-clockwise)."""
-    return speed_m_s + 0.0 * omega_rad_s, lead_s * omega_rad_s * speed_m_s
+def body_velocity(speed_m_s: Any, nose_rate_rad_s: Any, lead_s: Any) -> tuple[Any, Any]:
+    """(forward, left) body velocity [m/s] for the nose's measured yaw rate (ENU, counter-clockwise)."""
+    return speed_m_s + 0.0 * nose_rate_rad_s, lead_s * nose_rate_rad_s * speed_m_s
