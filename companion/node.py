@@ -405,9 +405,7 @@ class Node:
                     receding_cause(float(lstate.receding_s), float(lstate.receding_own_s), lcfg.converge_window_s)
                 )
             down = self._down(pose)
-            nose_rate = self.ap.yaw_rate_enu_rad_s()  # the gyro; else the law's model of it
-            nose_rate = float(lstate.omega_act) if nose_rate is None else nose_rate
-            forward, left = body_velocity(u.speed_m_s, nose_rate, lead_s)
+            forward, left = body_velocity(u.speed_m_s, float(lstate.omega_act), lead_s)  # the nose's modelled rate
             await self.ap.send_setpoint(forward, down, float(omega), left)
             sent_m = time.monotonic()
             self.last_setpoint_m = sent_m

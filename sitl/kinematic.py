@@ -215,9 +215,9 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
             w_cmd = np.where(active, omega, 0.0)
             counts = np.broadcast_to(cnt, (n,)) & active
             net.send(k, now, np.broadcast_to(value, (n,)), active)
-            # The setpoint as the companion sends it: led by the nose's measured yaw rate
-            # (setpoint.body_velocity), held for the period.
-            fwd, left = body_velocity(v_cmd, plant.rate, lead_s)
+            # The setpoint as the companion sends it: led by the nose's rate as the law models
+            # it (setpoint.body_velocity), held for the period.
+            fwd, left = body_velocity(v_cmd, np.broadcast_to(state.omega_act, (n,)), lead_s)
         # The plant flies the held setpoint; stopped UAVs hover.
         plant.step(dt, np.where(active, fwd, 0.0), np.where(active, left, 0.0), w_cmd)
         x, y = plant.p1, plant.p2
