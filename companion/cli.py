@@ -57,7 +57,7 @@ def resolve_config(path: str | None, default: str = DEFAULT_MISSION) -> str:
 
 
 def cmd_sim(args: argparse.Namespace) -> int:
-    from sitl.kinematic import run
+    from sitl.kinematic import report_md, run
 
     cfg: MissionConfig = load(resolve_config(args.config), args.set or [])
     result = run(cfg, record=bool(args.plots))
@@ -83,6 +83,10 @@ def cmd_sim(args: argparse.Namespace) -> int:
             f"{cfg.mission.name} ({cfg.control.law})",
         )
         s["plots"] = [str(f) for f in files]
+        # The evidence, whichever way the run went: the plots, the report and the JSON together.
+        (Path(args.plots) / "report.md").write_text(report_md(s))
+        (Path(args.plots) / "summary.json").write_text(json.dumps(s, indent=1))
+        s["plots"] += [str(Path(args.plots) / "report.md"), str(Path(args.plots) / "summary.json")]
     if args.json:
         print(json.dumps(s))
     else:
@@ -176,7 +180,10 @@ def cmd_replay(args: argparse.Namespace) -> int:
             return cmd_faults(args)
         return _replay(args)
     except KeyboardInterrupt:
-        print("companion replay: interrupted; every child stopped, logs kept", file=sys.stderr)
+        print(
+            f"companion replay: interrupted; every child stopped; logs, report.md and summary.json kept in {args.out}",
+            file=sys.stderr,
+        )
         return 130
 
 
@@ -199,6 +206,9 @@ def _replay(args: argparse.Namespace) -> int:
             except ReplayError as exc:
                 view.close()
                 print(f"companion replay: {name}: FAILED: {exc}", file=sys.stderr)
+                print(f"  report: {out / 'report.md'} (plots and summary.json beside it)", file=sys.stderr)
+                if args.json and exc.evidence is not None:
+                    print(json.dumps(exc.evidence))
                 return 1
             finally:
                 view.close()

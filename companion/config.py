@@ -20,6 +20,7 @@ import numpy as np
 
 from companion.core.ident import IdentConfig
 from companion.core.law import LawConfig
+from companion.core.velocity_ident import VelocityIdentConfig
 
 GRAPHS = ("ring", "chain", "complete", "edges")
 PLANT_MODELS = ("first_order", "px4")
@@ -82,26 +83,29 @@ class Vehicle:
 
     Optional. Absent (or a key unset) the companion starts from ``DEFAULT_BELIEF_LAG_S`` and
     identifies the response in flight (:mod:`companion.core.ident`); it never assumes an ideal
-    vehicle. A believed ``velocity_lag_s`` is led away in the setpoint
-    (:mod:`companion.core.setpoint`), so the course lag the prior stands for is the yaw lag.
+    vehicle. The velocity loop's lag is identified too (:mod:`companion.core.velocity_ident`,
+    seeded by ``velocity_lag_s``) and led away in the setpoint (:mod:`companion.core.setpoint`),
+    so the course lag the prior stands for is the yaw loop's.
     """
 
     yaw_rate_lag_s: float | None = None
     velocity_lag_s: float | None = None
     dead_time_s: float | None = None
 
-    def velocity_lead_s(self) -> float:
-        """The setpoint's lead: the believed velocity-loop lag (none when nothing is believed)."""
-        return self.velocity_lag_s or 0.0
+    def velocity_prior_s(self) -> float:
+        """The velocity-loop lag the identification (and the setpoint's lead) starts from."""
+        return DEFAULT_VELOCITY_LAG_S if self.velocity_lag_s is None else self.velocity_lag_s
 
     def prior_lag_s(self) -> float:
-        """The course lag the identification starts from: what the lead leaves of the belief."""
-        if self.yaw_rate_lag_s is None and self.velocity_lag_s is None:
-            return DEFAULT_BELIEF_LAG_S
-        return (self.yaw_rate_lag_s or 0.0) + (self.velocity_lag_s or 0.0) - self.velocity_lead_s()
+        """The course lag the identification starts from: the lead takes the velocity loop away,
+        so what is left is the yaw loop's."""
+        if self.yaw_rate_lag_s is None:
+            return DEFAULT_BELIEF_LAG_S if self.velocity_lag_s is None else 0.0
+        return self.yaw_rate_lag_s
 
 
 DEFAULT_BELIEF_LAG_S = 0.3  # a multicopter's course lag when nobody says otherwise
+DEFAULT_VELOCITY_LAG_S = 0.0  # ... and no lead until the velocity loop is measured (then the lead is what it found)
 
 
 @dataclass(frozen=True)
@@ -651,6 +655,13 @@ def law_config(cfg: MissionConfig) -> LawConfig:
         loiter_radius_rho=c.loiter_radius_rho,
         converge_window_s=c.converge_window_s,
     )
+
+
+def velocity_ident_config(cfg: MissionConfig) -> VelocityIdentConfig:
+    """The velocity loop's identification: its period is the control period, its prior the belief."""
+    c = cfg.control
+    dt = 1.0 / c.rate_hz if c.rate_hz > 0 else cfg.sim.dt_s
+    return VelocityIdentConfig(dt_s=dt, prior_lag_s=cfg.vehicle.velocity_prior_s())
 
 
 def ident_config(cfg: MissionConfig) -> IdentConfig:

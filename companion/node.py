@@ -36,10 +36,11 @@ from enum import StrEnum
 from mavsdk.asyncio.plugins.telemetry import FlightMode
 
 from companion import clock
-from companion.config import MissionConfig, ident_config, law_config
-from companion.core import ident
+from companion.config import MissionConfig, ident_config, law_config, velocity_ident_config
+from companion.core import ident, velocity_ident
 from companion.core.law import LawState, Obs, hold_value, receding_cause, step
-from companion.core.setpoint import body_velocity
+from companion.core.metrics import pass_distance_m
+from companion.core.setpoint import body_to_world, body_velocity
 from companion.io.autopilot import Autopilot, Pose
 from companion.io.flightlog import FlightLog
 from companion.io.peers import PeerLink
@@ -344,7 +345,8 @@ class Node:
         icfg = ident_config(cfg)
         istate = ident.IdentState.initial(1, icfg)
         omega_prev = 0.0  # the command held over the period that ends at this tick
-        lead_s = cfg.vehicle.velocity_lead_s()  # the course follows the nose (core/setpoint.py)
+        vcfg = velocity_ident_config(cfg)  # the velocity loop, led away in the setpoint (core/setpoint.py)
+        vstate = velocity_ident.VelocityIdentState.initial(1, vcfg)
         next_ident_log = 5.0
         period = 1.0 / cfg.control.rate_hz
         radius = cfg.mission.arrival_radius_m
@@ -353,6 +355,7 @@ class Node:
         last_tick = None
         held_since: float | None = None  # hovering in place while the pose is stale
         inside = False  # within the arrival radius at the last tick
+        prev_xy: tuple[float, float] | None = None  # where the last tick's arrival test stood
         while True:
             tick_m = time.monotonic()
             now = clock.now_s()
@@ -373,6 +376,7 @@ class Node:
                 obs = self._obs(pose.x_m, pose.y_m, pose.theta_rad, now)
                 value, lstate = hold_value(obs, lstate, lcfg, float(istate.lag_s[0]) + period)
                 istate, omega_prev = ident.restart(istate), 0.0
+                vstate = velocity_ident.restart(vstate)
                 await self.ap.send_setpoint(0.0, 0.0, 0.0)
                 self.last_setpoint_m = time.monotonic()
                 self.peers.publish(float(value), cfg.control.law, "fly")
@@ -399,19 +403,26 @@ class Node:
             omega_prev = float(omega)
             if now - start_epoch >= next_ident_log:
                 next_ident_log += 5.0
-                self.event(self._ident_text(istate))
+                self.event(self._ident_text(istate, vstate))
             if lstate.receding_s > 0:
                 raise Abort(
                     receding_cause(float(lstate.receding_s), float(lstate.receding_own_s), lcfg.converge_window_s)
                 )
             down = self._down(pose)
-            forward, left = body_velocity(u.speed_m_s, float(lstate.omega_act), lead_s)  # the nose's modelled rate
+            w_nose = float(lstate.omega_act)  # the nose's rate as the law models it
+            forward, left = body_velocity(u.speed_m_s, w_nose, float(vstate.lag_s[0]))
+            if cfg.control.identify:
+                sp = body_to_world(forward, left, pose.theta_rad + 0.5 * period * w_nose)  # turned with the nose
+                vstate = velocity_ident.update(vstate, [[pose.vx_m_s, pose.vy_m_s]], [sp], vcfg)
             await self.ap.send_setpoint(forward, down, float(omega), left)
             sent_m = time.monotonic()
             self.last_setpoint_m = sent_m
             self.peers.publish(float(value), cfg.control.law, "fly")
             r = math.hypot(u.target_x_m - pose.x_m, u.target_y_m - pose.y_m)  # logged with the pose's age
-            r_now = math.hypot(u.target_x_m - x_now, u.target_y_m - y_now)  # the arrival test: now
+            # The arrival test: the move since the last tick (carried to now) against the disc.
+            x0, y0 = prev_xy if prev_xy is not None else (x_now, y_now)
+            r_now = pass_distance_m(x0, y0, x_now, y_now, u.target_x_m, u.target_y_m)
+            prev_xy = (x_now, y_now)
             if self.flog:
                 self.flog.row(
                     now,
@@ -429,6 +440,9 @@ class Node:
                     tick_m - last_tick if last_tick else 0.0,
                     age,
                     sent_m - pose.received_s,
+                    left,
+                    float(istate.lag_s[0]),
+                    float(vstate.lag_s[0]),
                 )
             last_tick = tick_m
             if self.o.stall_at_s is not None and now - start_epoch > self.o.stall_at_s:
@@ -453,10 +467,10 @@ class Node:
         )
 
     @staticmethod
-    def _ident_text(istate: ident.IdentState) -> str:
+    def _ident_text(istate: ident.IdentState, vstate: velocity_ident.VelocityIdentState) -> str:
         return (
             f"identified turn response: lag {float(istate.lag_s[0]):.3f} s, dead time {float(istate.dead_s[0]):.3f} s"
-            f" ({int(istate.evidence[0])} excited periods)"
+            f" ({int(istate.evidence[0])} excited periods); velocity loop lag {float(vstate.lag_s[0]):.3f} s"
         )
 
     def _check_mode(self, tick_m: float) -> FlightMode | None:

@@ -41,6 +41,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from companion.core.frames import enu_to_ned, ned_to_enu, yaw_enu_to_ned, yaw_ned_to_enu
 from sitl import px4
+from sitl.plant import plant_params
 from sitl.vehicle import Setpoint, Vehicle, VehicleParams, VehicleState
 
 M = mavlink
@@ -447,13 +448,9 @@ class FakePX4:
         if use_vel:
             if frame == M.MAV_FRAME_LOCAL_NED:
                 sp.vn, sp.ve = msg.vx, msg.vy
-            else:  # body frame: forward/right rotated by the current yaw
-                yaw = self.vehicle.state.yaw_rad
-                sp.vn = msg.vx * math.cos(yaw) - msg.vy * math.sin(yaw)
-                sp.ve = msg.vx * math.sin(yaw) + msg.vy * math.cos(yaw)
-            sp.vd = msg.vz
-            if frame != M.MAV_FRAME_LOCAL_NED:
+            else:  # body frame: forward/right, turned with the nose at every physics step
                 sp.body_fwd_right = (msg.vx, msg.vy)
+            sp.vd = msg.vz
         if use_pos and not use_vel:
             sp.hold_n, sp.hold_e, sp.hold_d = msg.x, msg.y, msg.z
         return sp
@@ -492,11 +489,7 @@ class FakePX4:
             self.set_mode(action, "offboard setpoints lost")
         sp = Setpoint(yaw_rate=0.0)
         if self.mode == px4.OFFBOARD and self.offboard_sp is not None:
-            sp = self.offboard_sp
-            if sp.body_fwd_right is not None:  # body velocity follows the heading as it turns
-                fwd, right = sp.body_fwd_right
-                sp.vn = fwd * math.cos(s.yaw_rad) - right * math.sin(s.yaw_rad)
-                sp.ve = fwd * math.sin(s.yaw_rad) + right * math.cos(s.yaw_rad)
+            sp = self.offboard_sp  # a body-frame one turns with the nose (sitl.vehicle)
         elif self.mode == px4.TAKEOFF:
             sp = Setpoint(hold_n=self.hold_ned[0], hold_e=self.hold_ned[1], hold_d=self.hold_ned[2], yaw_rate=0.0)
             if abs(s.d_m - self.hold_ned[2]) < 0.03:
@@ -684,11 +677,7 @@ def config_for_instance(instance: int, mission_path: str | None, sets: list[str]
         u = mission.uavs[instance]
         start = (u.x_m, u.y_m, u.theta_rad)
         pl = mission.plant
-        if pl.model != "first_order":
-            raise SystemExit(f"fake_px4: plant.model = {pl.model!r}: the fake flies first_order plants only (for now)")
-        params = VehicleParams(
-            velocity_lag_s=pl.velocity_lag_s, yaw_rate_lag_s=pl.yaw_rate_lag_s, noise_m=pl.pose_noise_m
-        )
+        params = VehicleParams(plant=plant_params(pl, frame="ned"), noise_m=pl.pose_noise_m)
     return FakeConfig(instance=instance, start_enu=start, vehicle=params, **kw)
 
 

@@ -20,16 +20,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, fields
+from pathlib import Path
 
 import numpy as np
 
-from companion.config import MissionConfig, ident_config, law_config
-from companion.core import avoidance, consensus, ident
+from companion.config import MissionConfig, ident_config, law_config, velocity_ident_config
+from companion.core import avoidance, consensus, ident, velocity_ident
 from companion.core.dubins import heading_to_target, path_length
 from companion.core.law import LawState, Obs, receding_cause, step
 from companion.core.metrics import lower_bound, spread
-from companion.core.setpoint import body_velocity
-from sitl.plant import Plant, PlantParams
+from companion.core.setpoint import body_to_world, body_velocity
+from sitl.plant import Plant, plant_params
 
 
 @dataclass
@@ -112,27 +113,6 @@ class _Network:
         return consensus.edge_max(np.full(n, -np.inf), self.dst, self.val, self.received, now_s, self.timeout_s)
 
 
-def plant_params(cfg: MissionConfig) -> PlantParams:
-    """The mission's ``[plant]`` for the ENU simulator (first frame axis east)."""
-    p = cfg.plant
-    return PlantParams(
-        model=p.model,
-        yaw_rate_lag_s=p.yaw_rate_lag_s,
-        velocity_lag_s=p.velocity_lag_s,
-        vel_p_1_s=p.vel_p_1_s,
-        vel_i_1_s2=p.vel_i_1_s2,
-        vel_d=p.vel_d,
-        acc_max_m_s2=p.acc_max_m_s2,
-        jerk_max_m_s3=p.jerk_max_m_s3,
-        tilt_lag_s=p.tilt_lag_s,
-        yaw_rate_max_rad_s=p.yaw_rate_max_rad_s,
-        wind_1_m_s=p.wind_east_m_s,
-        wind_2_m_s=p.wind_north_m_s,
-        gust_m_s=p.gust_m_s,
-        gust_tau_s=p.gust_tau_s,
-    )
-
-
 def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> SimResult:
     """Fly the mission in the kinematic world; returns the summary of ``companion sim --json``.
 
@@ -153,13 +133,14 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
     xt = np.array([a.target_x_m for a in u])
     yt = np.array([a.target_y_m for a in u])
     rho = v_cmd / wbar
-    plant = Plant(plant_params(cfg), x0, y0, th0, v_cmd, seed=cfg.sim.seed + 1)
+    plant = Plant(plant_params(cfg.plant), x0, y0, th0, v_cmd, seed=cfg.sim.seed + 1)
     w_cmd = np.zeros(n)
     fwd, left = v_cmd.copy(), np.zeros(n)
-    lead_s = cfg.vehicle.velocity_lead_s()
     lcfg = law_config(cfg)
     icfg = ident_config(cfg)
     istate = ident.IdentState.initial(n, icfg)
+    vcfg = velocity_ident_config(cfg)
+    vstate = velocity_ident.VelocityIdentState.initial(n, vcfg)
     state = LawState.initial(n)
     net = _Network(cfg, dt, rng)
     radius = cfg.mission.arrival_radius_m
@@ -216,8 +197,15 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
             counts = np.broadcast_to(cnt, (n,)) & active
             net.send(k, now, np.broadcast_to(value, (n,)), active)
             # The setpoint as the companion sends it: led by the nose's rate as the law models
-            # it (setpoint.body_velocity), held for the period.
-            fwd, left = body_velocity(v_cmd, np.broadcast_to(state.omega_act, (n,)), lead_s)
+            # it and the identified velocity lag (setpoint.body_velocity), held for the period.
+            w_nose = np.broadcast_to(state.omega_act, (n,))
+            fwd, left = body_velocity(v_cmd, w_nose, vstate.lag_s)
+            if cfg.control.identify:
+                yaw_mid = plant.yaw + 0.5 * dt * every * w_nose  # the autopilot turns it with the nose
+                sp1, sp2 = body_to_world(np.where(active, fwd, 0.0), np.where(active, left, 0.0), yaw_mid)
+                vstate = velocity_ident.update(
+                    vstate, np.stack([plant.v1, plant.v2], axis=1), np.stack([sp1, sp2], axis=1), vcfg
+                )
         # The plant flies the held setpoint; stopped UAVs hover.
         plant.step(dt, np.where(active, fwd, 0.0), np.where(active, left, 0.0), w_cmd)
         x, y = plant.p1, plant.p2
@@ -299,6 +287,7 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
                 "r_at_first_m": None if d_first is None else float(d_first[i]),
                 "reason": reason[i],
                 "lag_s": float(istate.lag_s[i]),
+                "velocity_lag_s": float(vstate.lag_s[i]),
                 "dead_s": float(istate.dead_s[i]),
             }
             for i, a in enumerate(u)
@@ -327,3 +316,29 @@ def _merge(old: LawState, new: LawState, active: np.ndarray) -> LawState:
         a, b = getattr(new, f.name), getattr(old, f.name)
         out[f.name] = a if a is None or b is None else np.where(active, a, b)
     return LawState(**out)
+
+
+def report_md(s: dict) -> str:
+    """``companion sim --plots DIR``'s report.md: the verdict in one line, then every UAV's outcome."""
+
+    def f(v: float | None, nd: int = 3) -> str:
+        return "-" if v is None else f"{v:.{nd}f}"
+
+    verdict = "OK" if s["ok"] else f"FAILED: {s['cause']}"
+    lines = [
+        f"# {s['mission']} ({s['engine']}, {s['law']} law): {verdict}",
+        "",
+        f"- arrived {s['arrived']}/{s['n']}; first arrival t* = {f(s['t_first_s'])} s, last {f(s['t_last_s'])} s",
+        f"- lower bound {f(s['lower_bound_s'])} s, ratio {f(s['ratio'], 4)}; spread {f(s['spread_s'], 4)} s",
+        f"- plant {s['plant']}; left the arena: {s['left_arena']}",
+        "",
+        "| UAV | T_i(0) [s] | arrival [s] | distance at t* [m] | identified lag [s] | outcome |",
+        "|---|---|---|---|---|---|",
+    ]
+    for u in s["uavs"]:
+        lines.append(
+            f"| {u['id']} | {u['T0_s']:.3f} | {f(u['t_arrive_s'])} | {f(u['r_at_first_m'], 4)} | {u['lag_s']:.3f} |"
+            f" {u['reason']} |"
+        )
+    lines += [""] + [f"![{Path(p).stem}]({Path(p).name})" for p in s.get("plots", [])]
+    return "\n".join(lines) + "\n"

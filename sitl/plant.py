@@ -41,6 +41,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from companion.core.setpoint import body_to_world
+
 PLANT_MODELS = ("first_order", "px4")
 
 
@@ -110,6 +112,16 @@ class Plant:
         taken at the yaw reached at the end of the step (with no velocity lag the position then
         follows the paper's unicycle arc to second order in the step).
         """
+        self._yaw_step(dt_s, rate_sp)
+        vsp1, vsp2 = body_to_frame(fwd_m_s, left_m_s, self.yaw)
+        self._velocity_step(dt_s, vsp1, vsp2)
+
+    def step_frame(self, dt_s: float, v1_m_s: np.ndarray, v2_m_s: np.ndarray, rate_sp: np.ndarray) -> None:
+        """As :meth:`step` with the velocity setpoint in the frame (a position hold, a world-frame setpoint)."""
+        self._yaw_step(dt_s, rate_sp)
+        self._velocity_step(dt_s, np.asarray(v1_m_s, dtype=float), np.asarray(v2_m_s, dtype=float))
+
+    def _yaw_step(self, dt_s: float, rate_sp: np.ndarray) -> None:
         p = self.p
         # Yaw: clipped to the rate limit, first-order rate response, heading exact for the lag.
         r_c = np.clip(rate_sp, -p.yaw_rate_max_rad_s, p.yaw_rate_max_rad_s)
@@ -120,7 +132,9 @@ class Plant:
         else:
             self.yaw = self.yaw + r_c * dt_s
             self.rate = r_c
-        vsp1, vsp2 = body_to_frame(fwd_m_s, left_m_s, self.yaw)
+
+    def _velocity_step(self, dt_s: float, vsp1: np.ndarray, vsp2: np.ndarray) -> None:
+        p = self.p
         d1, d2 = self._disturbance(dt_s)
         if p.model == "first_order":
             if p.velocity_lag_s > 0:
@@ -158,6 +172,11 @@ class Plant:
         self.p2 = self.p2 + 0.5 * (self.v2 + n2) * dt_s
         self.v1, self.v2 = n1, n2
 
+    def rest(self) -> None:
+        """On the ground: no motion, and the velocity loop's memory cleared (PX4 resets it when landed)."""
+        for a in (self.v1, self.v2, self.rate, self.a1, self.a2, self.c1, self.c2, self.i1, self.i2):
+            a[...] = 0.0
+
     def _disturbance(self, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
         p = self.p
         if p.gust_m_s > 0:
@@ -171,11 +190,36 @@ class Plant:
         return p.drag_1_s * (w1 - self.v1), p.drag_1_s * (w2 - self.v2)
 
 
+def plant_params(pl, frame: str = "enu") -> PlantParams:
+    """A mission's ``[plant]`` (:class:`companion.config.Plant`) for a simulator whose frame is ``frame``.
+
+    ENU (the kinematic simulator): first axis east. NED (the fake PX4): first axis north, so the
+    wind's components swap; the yaw and the body frame need nothing (see :func:`body_to_frame`).
+    """
+    w1, w2 = (pl.wind_east_m_s, pl.wind_north_m_s) if frame == "enu" else (pl.wind_north_m_s, pl.wind_east_m_s)
+    return PlantParams(
+        model=pl.model,
+        yaw_rate_lag_s=pl.yaw_rate_lag_s,
+        velocity_lag_s=pl.velocity_lag_s,
+        vel_p_1_s=pl.vel_p_1_s,
+        vel_i_1_s2=pl.vel_i_1_s2,
+        vel_d=pl.vel_d,
+        acc_max_m_s2=pl.acc_max_m_s2,
+        jerk_max_m_s3=pl.jerk_max_m_s3,
+        tilt_lag_s=pl.tilt_lag_s,
+        yaw_rate_max_rad_s=pl.yaw_rate_max_rad_s,
+        wind_1_m_s=w1,
+        wind_2_m_s=w2,
+        gust_m_s=pl.gust_m_s,
+        gust_tau_s=pl.gust_tau_s,
+    )
+
+
 def body_to_frame(fwd_m_s: np.ndarray, left_m_s: np.ndarray, yaw_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """A body-frame velocity (forward, to the left of the nose) in the frame whose yaw is given.
 
     Left, not right: in the ENU simulator yaw is counter-clockwise and left is +90 deg; the NED
     fake, whose yaw is clockwise, passes its ``right`` component here (+90 deg in its frame).
+    The companion's own conversion (:func:`companion.core.setpoint.body_to_world`) does it.
     """
-    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
-    return fwd_m_s * c - left_m_s * s, fwd_m_s * s + left_m_s * c
+    return body_to_world(fwd_m_s, left_m_s, np.asarray(yaw_rad, dtype=float))

@@ -4,10 +4,15 @@ Zenoh is wired on loopback with explicit endpoints (UAV index i listens on
 ``tcp/127.0.0.1:<flight.zenoh_port_base + i>`` and connects to all the others; no router, no
 multicast). Every child is stopped on the way out, on success, on Ctrl-C, or when a child dies
 (then the replay fails, says which child and why, and keeps the logs).
+
+A run leaves the same evidence whichever way it ends: ``report.md``, the plots and
+``summary.json`` in its output folder. A failed or interrupted one says why in one line
+(``cause``) and how each UAV's flight ended (its last state change, from its log).
 """
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 import threading
@@ -21,6 +26,7 @@ import numpy as np
 from companion.config import MissionConfig, load
 from companion.core.dubins import heading_to_target, path_length
 from companion.core.metrics import crossing_time, lower_bound, spread
+from companion.io.flightlog import outcome
 from companion.io.plots import plot_flight_logs, read_flight_log
 from sitl.progress import ProgressView, read_progress
 
@@ -28,7 +34,12 @@ CONTROL_PORT_BASE = 14620  # fake instance i takes fault commands on UDP 127.0.0
 
 
 class ReplayError(RuntimeError):
-    """A child died or the run could not complete; the message names the child."""
+    """A child died or the run could not complete; the message names the child.
+
+    ``evidence`` is the failure summary that :func:`run_sitl` wrote (None before that).
+    """
+
+    evidence: dict | None = None
 
 
 @dataclass(frozen=True)
@@ -88,9 +99,26 @@ def run_sitl(
     """Fly ``config`` in SITL; return the summary of ``companion sim --json`` with engine 'sitl'.
 
     With a fault ``plan`` the UAVs in ``plan.may_leave`` may end without arriving (the summary
-    is then over the others, and ``left`` lists them with their exit status).
+    is then over the others, and ``left`` lists them with their exit status). On failure
+    (:class:`ReplayError`, whose ``evidence`` is then the failure summary) or interruption the
+    report, plots and JSON are written all the same.
     """
     cfg = load(config, sets)
+    try:
+        s = _fly_all(cfg, config, sets, out, view, plan)
+    except ReplayError as exc:
+        exc.evidence = write_failure(cfg, out, str(exc))
+        raise
+    except KeyboardInterrupt:
+        write_failure(cfg, out, "interrupted (Ctrl-C or SIGTERM): every child was stopped")
+        raise
+    _write_json(out, s)
+    return s
+
+
+def _fly_all(
+    cfg: MissionConfig, config: str, sets: list[str], out: Path, view: ProgressView | None, plan: Plan | None
+) -> dict:
     plan = plan or Plan()
     out.mkdir(parents=True, exist_ok=True)
     n = cfg.n
@@ -364,4 +392,77 @@ def report_md(s: dict) -> str:
             f"- peer value age median {t['peer_age_median_ms']:.1f} ms, p99 {t['peer_age_p99_ms']:.1f} ms",
         ]
     lines += [""] + [f"![{Path(p).stem}]({Path(p).name})" for p in s.get("plots", [])]
+    return "\n".join(lines) + "\n"
+
+
+def _write_json(out: Path, s: dict) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "summary.json").write_text(
+        json.dumps(s, indent=1, default=lambda o: o.item() if hasattr(o, "item") else str(o))
+    )
+
+
+def write_failure(cfg: MissionConfig, out: Path, cause: str) -> dict:
+    """The evidence of a run that did not complete: report.md, whatever plots the logs allow, summary.json.
+
+    Nothing here may hide the cause: a plot that cannot be drawn (a log cut short) is named in
+    the report, and the summary is written regardless.
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    logs = [out / f"uav{u.id}.csv" for u in cfg.uavs]
+    ends = [outcome(p) for p in logs]
+    flown = []
+    for p in logs:
+        try:
+            read_flight_log(p)
+            flown.append(p)
+        except (OSError, ValueError, KeyError):
+            pass
+    s: dict = {
+        "mission": cfg.mission.name,
+        "law": cfg.control.law,
+        "engine": "sitl",
+        "n": cfg.n,
+        "arrived": sum(e.arrived for e in ends),
+        "ok": False,
+        "cause": cause,
+        "uavs": [
+            {"id": u.id, "state": e.state, "reason": e.reason, "arrived": e.arrived}
+            for u, e in zip(cfg.uavs, ends, strict=True)
+        ],
+        "plots": [],
+    }
+    if flown:
+        try:
+            s["timing"] = timing(cfg, flown)
+        except (ValueError, KeyError, IndexError) as exc:
+            s["timing_error"] = str(exc)
+        try:
+            s["plots"] = [
+                str(p) for p in plot_flight_logs([str(p) for p in flown], out, f"{cfg.mission.name} (FAILED)")
+            ]
+        except Exception as exc:  # noqa: BLE001 - a plot must not hide the cause
+            s["plot_error"] = f"{type(exc).__name__}: {exc}"
+    (out / "report.md").write_text(failure_md(s))
+    _write_json(out, s)
+    return s
+
+
+def failure_md(s: dict) -> str:
+    lines = [
+        f"# Replay: {s['mission']} ({s['engine']}, {s['law']} law): FAILED",
+        "",
+        f"**Why:** {s['cause']}",
+        "",
+        f"{s['arrived']} of {s['n']} arrived.",
+        "",
+        "| UAV | last state | why | arrived |",
+        "|---|---|---|---|",
+    ]
+    lines += [
+        f"| {u['id']} | {u['state'] or '-'} | {u['reason']} | {'yes' if u['arrived'] else 'no'} |" for u in s["uavs"]
+    ]
+    if "plot_error" in s:
+        lines += ["", f"Plots could not be drawn: {s['plot_error']}"]
+    lines += [""] + [f"![{Path(p).stem}]({Path(p).name})" for p in s["plots"]]
     return "\n".join(lines) + "\n"

@@ -1,10 +1,15 @@
 """Quadrotor response model for the fake autopilot, in PX4's local NED frame.
 
-What offboard flight sees of a multicopter: horizontal velocity and yaw rate follow their
-setpoints through first-order lags (the mission's ``[vehicle]`` time constants), altitude
-through a P loop on a first-order vertical velocity; optional constant wind (a disturbance the
-velocity loop partly rejects), a z oscillation like the paper's flight, and position noise on
-what is reported. Ground truth is kept separately from what is reported.
+What offboard flight sees of a multicopter. Horizontally it flies the mission's ``[plant]``
+through :class:`sitl.plant.Plant`, the same code the kinematic simulator steps (``first_order``
+or the PX4-like ``px4`` velocity loop, wind, gusts), so what one tests is what the other flies.
+Vertically a P loop on a first-order vertical velocity; an optional z oscillation like the
+paper's flight, and position noise on what is reported. Ground truth is kept separately from
+what is reported.
+
+Frame: the plant runs in NED coordinates (first axis north, second east, yaw clockwise from
+north): a rotation from the first axis towards the second, as its ENU use, so body (forward,
+right) maps through :func:`sitl.plant.body_to_frame` unchanged.
 """
 
 from __future__ import annotations
@@ -13,19 +18,23 @@ import math
 import random
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from companion.core.frames import wrap_pi
+from sitl.plant import Plant, PlantParams
 
 
 @dataclass
 class VehicleParams:
-    velocity_lag_s: float = 0.2
-    yaw_rate_lag_s: float = 0.2
+    """What the fake flies; ``plant`` is the horizontal response (NED wind components)."""
+
+    plant: PlantParams = field(
+        default_factory=lambda: PlantParams(model="first_order", yaw_rate_lag_s=0.2, velocity_lag_s=0.2)
+    )
     climb_lag_s: float = 0.3
-    max_speed_m_s: float = 12.0
-    max_yaw_rate_rad_s: float = 3.5
+    max_speed_m_s: float = 12.0  # MPC_XY_VEL_MAX
     max_climb_m_s: float = 3.0
     pos_gain: float = 1.0  # position hold P gain [1/s]
-    wind_ne_m_s2: tuple[float, float] = (0.0, 0.0)
     z_osc_amp_m: float = 0.0
     z_osc_hz: float = 0.5
     noise_m: float = 0.0
@@ -63,34 +72,41 @@ class Vehicle:
     params: VehicleParams = field(default_factory=VehicleParams)
     state: VehicleState = field(default_factory=VehicleState)
     rng: random.Random = field(default_factory=lambda: random.Random(0))
+    plant: Plant | None = None  # the horizontal response; made on the first step
 
     def step(self, dt: float, sp: Setpoint, on_ground: bool) -> None:
         s, p = self.state, self.params
+        if self.plant is None:
+            self.plant = Plant(p.plant, [s.n_m], [s.e_m], [s.yaw_rad], 0.0, seed=self.rng.randrange(2**31))
+        pl = self.plant
+        # The state is the truth; whoever moved it (a start pose, a reset) moved the plant too.
+        pl.p1[0], pl.p2[0], pl.yaw[0], pl.v1[0], pl.v2[0], pl.rate[0] = s.n_m, s.e_m, s.yaw_rad, s.vn, s.ve, s.yaw_rate
         if on_ground:
+            pl.rest()
             s.vn = s.ve = s.vd = s.yaw_rate = 0.0
             s.d_m = max(s.d_m, 0.0) if s.d_m > 0 else s.d_m
             s.t_s += dt
             return
-        # Position hold terms become velocity demands.
-        vn_c = sp.vn if sp.vn is not None else (p.pos_gain * (sp.hold_n - s.n_m) if sp.hold_n is not None else 0.0)
-        ve_c = sp.ve if sp.ve is not None else (p.pos_gain * (sp.hold_e - s.e_m) if sp.hold_e is not None else 0.0)
+        rate = np.array([sp.yaw_rate or 0.0])
+        if sp.body_fwd_right is not None:
+            fwd, right = sp.body_fwd_right
+            speed = math.hypot(fwd, right)
+            k = min(1.0, p.max_speed_m_s / speed) if speed > 0 else 1.0
+            pl.step(dt, np.array([fwd * k]), np.array([right * k]), rate)
+        else:
+            # Position hold terms become velocity demands.
+            vn_c = sp.vn if sp.vn is not None else (p.pos_gain * (sp.hold_n - s.n_m) if sp.hold_n is not None else 0.0)
+            ve_c = sp.ve if sp.ve is not None else (p.pos_gain * (sp.hold_e - s.e_m) if sp.hold_e is not None else 0.0)
+            speed = math.hypot(vn_c, ve_c)
+            k = min(1.0, p.max_speed_m_s / speed) if speed > 0 else 1.0
+            pl.step_frame(dt, np.array([vn_c * k]), np.array([ve_c * k]), rate)
         vd_c = sp.vd if sp.vd is not None else (1.5 * (sp.hold_d - s.d_m) if sp.hold_d is not None else 0.0)
-        speed = math.hypot(vn_c, ve_c)
-        if speed > p.max_speed_m_s:
-            vn_c, ve_c = vn_c * p.max_speed_m_s / speed, ve_c * p.max_speed_m_s / speed
         vd_c = max(-p.max_climb_m_s, min(p.max_climb_m_s, vd_c))
-        r_c = max(-p.max_yaw_rate_rad_s, min(p.max_yaw_rate_rad_s, sp.yaw_rate or 0.0))
-        a_v = math.exp(-dt / p.velocity_lag_s) if p.velocity_lag_s > 0 else 0.0
         a_z = math.exp(-dt / p.climb_lag_s) if p.climb_lag_s > 0 else 0.0
-        a_r = math.exp(-dt / p.yaw_rate_lag_s) if p.yaw_rate_lag_s > 0 else 0.0
-        s.vn = vn_c + (s.vn - vn_c) * a_v + p.wind_ne_m_s2[0] * dt
-        s.ve = ve_c + (s.ve - ve_c) * a_v + p.wind_ne_m_s2[1] * dt
         s.vd = vd_c + (s.vd - vd_c) * a_z
-        r0 = s.yaw_rate
-        s.yaw_rate = r_c + (r0 - r_c) * a_r
-        s.yaw_rad = wrap_pi(s.yaw_rad + r_c * dt + (r0 - r_c) * p.yaw_rate_lag_s * (1.0 - a_r))
-        s.n_m += s.vn * dt
-        s.e_m += s.ve * dt
+        s.n_m, s.e_m, s.vn, s.ve = float(pl.p1[0]), float(pl.p2[0]), float(pl.v1[0]), float(pl.v2[0])
+        pl.yaw[0] = wrap_pi(float(pl.yaw[0]))
+        s.yaw_rad, s.yaw_rate = float(pl.yaw[0]), float(pl.rate[0])
         s.d_m += s.vd * dt
         s.t_s += dt
 

@@ -51,6 +51,16 @@ def test_sim_default_mission_and_not_ok_exit_1() -> None:
     assert p.returncode == 1 and json.loads(p.stdout)["ok"] is False
 
 
+def test_a_failed_sim_still_writes_its_report_plots_and_json(tmp_path: Path) -> None:
+    p = companion("sim", str(CONFIGS / "table1_set1.toml"), "--set", "sim.t_max_s=5", "--plots", str(tmp_path))
+    assert p.returncode == 1
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["ok"] is False and s["cause"].startswith("UAV 1: no arrival by sim.t_max_s = 5 s")
+    report = (tmp_path / "report.md").read_text()
+    assert f"FAILED: {s['cause']}" in report and "no arrival by" in report
+    assert (tmp_path / "trajectories.png").stat().st_size > 10_000
+
+
 def test_bench_prints_figures() -> None:
     p = companion("bench", "--quick")
     assert p.returncode == 0, p.stderr

@@ -46,6 +46,7 @@ def test_replay_table1_set1_in_sitl(tmp_path: Path) -> None:
     assert abs(s["spread_m"]) <= 0.05 and s["ratio"] <= 1.05, s
     report = (tmp_path / "set1" / "report.md").read_text()
     assert "| 1 |" in report and "trajectories.png" in report and "p99" in report
+    assert json.loads((tmp_path / "set1" / "summary.json").read_text())["ok"] is True
     t = s["timing"]
     assert 45 < t["rate_hz"] < 55 and t["tick_error_p99_ms"] >= 0 and t["peer_age_p99_ms"] > 0  # measured
     assert [k["law"] for k in s["kinematic"]] == ["robust", "paper"]
@@ -76,6 +77,13 @@ def test_a_child_killed_mid_replay_fails_the_replay_and_leaves_nothing(tmp_path:
     time.sleep(0.5)
     assert not pgrep(str(cfg))  # no orphans
     assert (tmp_path / "kill" / "uav1.csv").exists()  # logs kept
+    # ... and the evidence: a report that says why in one line, the plots, the JSON
+    report = (tmp_path / "kill" / "report.md").read_text()
+    assert "FAILED" in report and "**Why:** companion fly --uav 2 failed" in report
+    s = json.loads((tmp_path / "kill" / "summary.json").read_text())
+    assert s["ok"] is False and "companion fly --uav 2" in s["cause"]
+    assert {u["id"]: u["state"] for u in s["uavs"]}[2] == "fly"  # killed in flight: no later state
+    assert s["plots"] and all(Path(p).exists() for p in s["plots"])
 
 
 def test_sitl_paper_scenarios_arrive_together(tmp_path: Path) -> None:
@@ -125,3 +133,27 @@ def test_ctrl_c_stops_every_child_and_keeps_the_logs(tmp_path: Path) -> None:
     time.sleep(0.5)
     assert not pgrep(str(cfg))  # no orphans
     assert "-> fly" in log.read_text()  # logs kept
+    s = json.loads((tmp_path / "sigint" / "summary.json").read_text())
+    assert s["ok"] is False and s["cause"].startswith("interrupted")
+    assert "**Why:** interrupted" in (tmp_path / "sigint" / "report.md").read_text()
+
+
+def _identified_lags(log: Path) -> list[float]:
+    """The lags the companion logged ("identified turn response: lag X s, ...") in flight."""
+    out = []
+    for line in log.read_text().splitlines():
+        if "identified turn response: lag " in line:
+            out.append(float(line.split("identified turn response: lag ")[1].split(" s")[0]))
+    return out
+
+
+def test_sitl_fake_flies_a_plant_the_companion_was_not_told_and_it_identifies_it(tmp_path: Path) -> None:
+    """The fake flies a 0.35 s yaw-rate lag; the companions believe 0.2 s: they find 0.35 s and arrive."""
+    cfg = tmp_path / "ident.toml"
+    cfg.write_text((ROOT / "mission_configs" / "sitl" / "table1_set1.toml").read_text())
+    (s,) = replay_json(str(cfg), "--out", str(tmp_path), "--set", "plant.yaw_rate_lag_s=0.35", timeout_s=240)
+    assert s["arrived"] == 2 and s["spread_s"] <= 0.10, s
+    for uid in (1, 2):
+        lags = _identified_lags(tmp_path / "ident" / f"uav{uid}.csv")
+        assert lags, f"UAV {uid} logged no identification"
+        assert 0.28 <= lags[-1] <= 0.42, (uid, lags)  # within 20 % of what the fake flies, not the belief

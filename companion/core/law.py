@@ -278,7 +278,16 @@ def _predict(obs: Obs, state: LawState, cfg: LawConfig, lag: Any, xp: Any) -> di
     theta_m = eth + 0.5 * coast * w_a
     x_p = ex + v * horizon * xp.cos(theta_m)
     y_p = ey + v * horizon * xp.sin(theta_m)
-    return {"ex": ex, "ey": ey, "eth": eth, "w_a": w_a, "horizon": horizon, "x": x_p, "y": y_p, "theta": theta_p}
+    return {
+        "ex": ex,
+        "ey": ey,
+        "eth": eth,
+        "w_a": w_a,
+        "horizon": horizon,
+        "x": x_p,
+        "y": y_p,
+        "theta": theta_p,
+    }
 
 
 def _feasible(pred: dict, obs: Obs, state: LawState, cfg: LawConfig, rho: Any, xp: Any) -> dict:

@@ -34,6 +34,18 @@ def crossing_time(t_s: np.ndarray, r_m: np.ndarray, radius_m: float) -> float:
     return float(t[a] + (r[a] - radius_m) / (r[a] - r[b]) * (t[b] - t[a]))
 
 
+def pass_distance_m(x0_m: float, y0_m: float, x1_m: float, y1_m: float, xt_m: float, yt_m: float) -> float:
+    """How close the straight move from (x0, y0) to (x1, y1) came to the target (xt, yt).
+
+    A UAV at 3 m/s moves 6 cm per 50 Hz tick: judged at the ticks alone, a 1 cm disc is
+    crossed unseen in most passes. Judged on the segment between two ticks, it is not.
+    """
+    dx, dy = x1_m - x0_m, y1_m - y0_m
+    seg2 = dx * dx + dy * dy
+    s = 0.0 if seg2 <= 0.0 else min(1.0, max(0.0, ((xt_m - x0_m) * dx + (yt_m - y0_m) * dy) / seg2))
+    return float(np.hypot(xt_m - (x0_m + s * dx), yt_m - (y0_m + s * dy)))
+
+
 def spread(dist_m: np.ndarray, speed_m_s: np.ndarray, radius_m: float) -> tuple[float, float]:
     """(spread_m, spread_s) at the first arrival."""
     out = np.maximum(dist_m - radius_m, 0.0)

@@ -24,9 +24,23 @@ the identification measures and the law compensates. Pure, scalar or array.
 
 from __future__ import annotations
 
+import math
 from typing import Any
+
+import numpy as np
 
 
 def body_velocity(speed_m_s: Any, nose_rate_rad_s: Any, lead_s: Any) -> tuple[Any, Any]:
     """(forward, left) body velocity [m/s] for the nose's yaw rate (ENU, counter-clockwise)."""
     return speed_m_s + 0.0 * nose_rate_rad_s, lead_s * nose_rate_rad_s * speed_m_s
+
+
+def body_to_world(fwd_m_s: Any, left_m_s: Any, yaw_rad: Any) -> tuple[Any, Any]:
+    """A body-frame velocity (forward, to the left of the nose) in the world frame of ``yaw``.
+
+    Any frame whose yaw turns from its first axis towards its second: ENU (left is +90 deg) or
+    NED (then pass the *right* component: +90 deg there is to the right).
+    """
+    xp = np if isinstance(yaw_rad, np.ndarray) else math
+    c, s = xp.cos(yaw_rad), xp.sin(yaw_rad)
+    return fwd_m_s * c - left_m_s * s, fwd_m_s * s + left_m_s * c

@@ -1,0 +1,115 @@
+"""Online identification of the velocity loop: how fast the velocity vector follows its setpoint.
+
+A multicopter told a body-frame velocity moves along its *velocity*, which the autopilot's
+velocity loop drives towards the setpoint (PX4: a PID, roughly a first-order lag of 1 /
+``MPC_XY_VEL_P_ACC``). Its time constant ``tau_v`` is what the setpoint's lead
+(:mod:`companion.core.setpoint`) must equal for the course to follow the nose; told nothing, the
+companion measures it.
+
+Method: an output-error model bank, as :mod:`companion.core.ident` does for the course. Each
+candidate tau on a grid is a first-order filter of the world-frame setpoints the companion
+sent (the body setpoint turned by the measured yaw), started from the first measured velocity
+and driven by the setpoints alone; its squared distance to the measured velocity is summed
+with a forgetting factor. Measurement noise adds the same cost to every candidate, so it does
+not bias the estimate (a least-squares slope of the velocity change on the setpoint error does:
+the noise enters both, and pulls tau towards 0 by half at 1 cm/s). Only periods in which the
+candidates disagree by more than ``excitation_m_s`` teach (a turn, a speed change: a steady
+straight line says nothing), and the prior decides a tie through a penalty on log(tau)
+proportional to the best candidate's own error. A candidate that drifts (wind, a loop the model
+does not describe) is pulled back to the measurement with ``pull_s``, so the bank scores the
+short-term response, not an accumulated offset.
+
+Inputs and outputs: m/s, s; any world frame. Arrays of N UAVs (the companion calls it with
+N = 1). Pure.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+TAUS_S = (0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5, 0.6, 0.7, 0.8, 1.0, 1.2)
+
+
+@dataclass(frozen=True)
+class VelocityIdentConfig:
+    dt_s: float = 0.02  # control period
+    prior_lag_s: float = 0.2  # belief before any evidence
+    prior_weight: float = 0.05  # penalty per (log-lag unit)^2, relative to the best error
+    memory_s: float = 8.0  # forgetting time constant, counted over excited periods only
+    excitation_m_s: float = 2e-3  # candidates disagreeing by less than this teach nothing
+    pull_s: float = 1.0  # each candidate is pulled towards the measured velocity with this time constant
+
+
+@dataclass
+class VelocityIdentState:
+    pred: np.ndarray  # (N, K, 2) each candidate's predicted velocity [m/s] (NaN: not started)
+    cost: np.ndarray  # (N, K) forgotten sum of squared velocity errors [m^2/s^2]
+    s_prev: np.ndarray  # (N, 2) setpoint held since the last tick [m/s]
+    lag_s: np.ndarray  # (N,) the estimate of tau_v
+    evidence: np.ndarray  # (N,) excited periods seen
+
+    @staticmethod
+    def initial(n: int, cfg: VelocityIdentConfig) -> VelocityIdentState:
+        k = len(TAUS_S)
+        return VelocityIdentState(
+            np.full((n, k, 2), np.nan),
+            np.zeros((n, k)),
+            np.zeros((n, 2)),
+            np.full(n, cfg.prior_lag_s),
+            np.zeros(n, int),
+        )
+
+
+def update(
+    state: VelocityIdentState, v_m_s: np.ndarray, setpoint_m_s: np.ndarray, cfg: VelocityIdentConfig
+) -> VelocityIdentState:
+    """One period: the velocity measured now (N, 2) and the setpoint sent now, to hold until the next tick."""
+    dt = cfg.dt_s
+    v = np.asarray(v_m_s, dtype=float).reshape(-1, 2)
+    sp = np.asarray(setpoint_m_s, dtype=float).reshape(-1, 2)
+    taus = np.asarray(TAUS_S)
+    a = np.exp(-dt / np.maximum(taus, 1e-9))[None, :, None]  # (1, K, 1) per-period decay
+    started = np.isfinite(state.pred[:, 0, 0])  # the first sample only starts the candidates
+    prev = np.where(started[:, None, None], state.pred, v[:, None, :])
+    held = np.where(started[:, None], state.s_prev, v)[:, None, :]
+    pred = held + (prev - held) * a  # where each candidate is now
+    err = v[:, None, :] - pred
+    e2 = (err * err).sum(axis=2)
+    spread = np.hypot(*(pred.max(axis=1) - pred.min(axis=1)).T)
+    excited = started & (spread > cfg.excitation_m_s)
+    lam = math.exp(-dt / cfg.memory_s)
+    cost = np.where(excited[:, None], lam * state.cost + e2, state.cost)
+    evidence = state.evidence + excited
+    pull = 1.0 - math.exp(-dt / cfg.pull_s)
+    pred = pred + pull * err
+    return VelocityIdentState(pred, cost, sp, _estimate(cost, evidence, cfg), evidence)
+
+
+def _estimate(cost: np.ndarray, evidence: np.ndarray, cfg: VelocityIdentConfig) -> np.ndarray:
+    taus = np.asarray(TAUS_S)
+    eps = 0.05
+    penalty = np.log((taus + eps) / (cfg.prior_lag_s + eps)) ** 2
+    best = cost.min(axis=1)
+    j = cost + cfg.prior_weight * best[:, None] * penalty[None, :]
+    i = j.argmin(axis=1)
+    lo, hi = np.clip(i - 1, 0, len(taus) - 1), np.clip(i + 1, 0, len(taus) - 1)
+    rows = np.arange(cost.shape[0])
+    y0, y1, y2 = j[rows, lo], j[rows, i], j[rows, hi]
+    x0, x1, x2 = taus[lo], taus[i], taus[hi]
+    inner = (lo < i) & (i < hi)
+    den = (x0 - x1) * (x0 - x2) * (x1 - x2)
+    den = np.where(inner & (np.abs(den) > 1e-12), den, 1.0)
+    pa = (x2 * (y1 - y0) + x1 * (y0 - y2) + x0 * (y2 - y1)) / den
+    pb = (x2 * x2 * (y0 - y1) + x1 * x1 * (y2 - y0) + x0 * x0 * (y1 - y2)) / den
+    vertex = np.where(inner & (pa > 0), -pb / (2.0 * np.where(pa > 0, pa, 1.0)), x1)
+    return np.where(evidence == 0, cfg.prior_lag_s, np.clip(vertex, x0, x2))
+
+
+def restart(state: VelocityIdentState) -> VelocityIdentState:
+    """After a hover (no setpoint of ours was flown): keep the evidence, restart the predictions."""
+    return VelocityIdentState(
+        np.full_like(state.pred, np.nan), state.cost, np.zeros_like(state.s_prev), state.lag_s, state.evidence
+    )
