@@ -409,7 +409,8 @@ class Node:
                     receding_cause(float(lstate.receding_s), float(lstate.receding_own_s), lcfg.converge_window_s)
                 )
             down = self._down(pose)
-            w_nose = float(lstate.omega_act)  # the nose's rate as the law models it
+            gyro = self.ap.yaw_rate_enu_rad_s()  # the nose's measured rate; else the law's model of it
+            w_nose = float(lstate.omega_act) if gyro is None else gyro
             forward, left = body_velocity(u.speed_m_s, w_nose, float(vstate.lag_s[0]))
             if cfg.control.identify:
                 sp = body_to_world(forward, left, pose.theta_rad + 0.5 * period * w_nose)  # turned with the nose

@@ -91,7 +91,7 @@ class FakeConfig:
     vision: bool = False  # position from VISION_POSITION_ESTIMATE / ODOMETRY only
     start_enu: tuple[float, float, float] = (0.0, 0.0, 0.0)  # x_m, y_m, theta_rad
     vehicle: VehicleParams = field(default_factory=VehicleParams)
-    physics_hz: float = 200.0
+    physics_hz: float = 100.0  # the vehicle steps twice per 50 Hz setpoint and telemetry period
     seed: int = 0
 
     @property

@@ -196,9 +196,9 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
             w_cmd = np.where(active, omega, 0.0)
             counts = np.broadcast_to(cnt, (n,)) & active
             net.send(k, now, np.broadcast_to(value, (n,)), active)
-            # The setpoint as the companion sends it: led by the nose's rate as the law models
-            # it and the identified velocity lag (setpoint.body_velocity), held for the period.
-            w_nose = np.broadcast_to(state.omega_act, (n,))
+            # The setpoint as the companion sends it: led by the nose's measured rate (the gyro)
+            # and the identified velocity lag (setpoint.body_velocity), held for the period.
+            w_nose = plant.rate.copy()
             fwd, left = body_velocity(v_cmd, w_nose, vstate.lag_s)
             if cfg.control.identify:
                 yaw_mid = plant.yaw + 0.5 * dt * every * w_nose  # the autopilot turns it with the nose

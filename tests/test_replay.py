@@ -138,22 +138,30 @@ def test_ctrl_c_stops_every_child_and_keeps_the_logs(tmp_path: Path) -> None:
     assert "**Why:** interrupted" in (tmp_path / "sigint" / "report.md").read_text()
 
 
-def _identified_lags(log: Path) -> list[float]:
-    """The lags the companion logged ("identified turn response: lag X s, ...") in flight."""
+def _identified(log: Path) -> list[tuple[float, float]]:
+    """(course lag, velocity-loop lag) as the companion logged them in flight, every 5 s."""
     out = []
     for line in log.read_text().splitlines():
         if "identified turn response: lag " in line:
-            out.append(float(line.split("identified turn response: lag ")[1].split(" s")[0]))
+            course = float(line.split("identified turn response: lag ")[1].split(" s")[0])
+            velocity = float(line.split("velocity loop lag ")[1].split(" s")[0])
+            out.append((course, velocity))
     return out
 
 
 def test_sitl_fake_flies_a_plant_the_companion_was_not_told_and_it_identifies_it(tmp_path: Path) -> None:
-    """The fake flies a 0.35 s yaw-rate lag; the companions believe 0.2 s: they find 0.35 s and arrive."""
+    """The fake flies 0.35 s yaw-rate and 0.3 s velocity lags; the companions believe 0.2 s and 0.2 s.
+
+    Table I set 2: both UAVs turn (set 1's UAV 1 flies a straight line, which teaches nothing).
+    """
     cfg = tmp_path / "ident.toml"
-    cfg.write_text((ROOT / "mission_configs" / "sitl" / "table1_set1.toml").read_text())
-    (s,) = replay_json(str(cfg), "--out", str(tmp_path), "--set", "plant.yaw_rate_lag_s=0.35", timeout_s=240)
+    cfg.write_text((ROOT / "mission_configs" / "sitl" / "table1_set2.toml").read_text())
+    sets = ["--set", "plant.yaw_rate_lag_s=0.35", "--set", "plant.velocity_lag_s=0.3"]
+    (s,) = replay_json(str(cfg), "--out", str(tmp_path), *sets, timeout_s=240)
     assert s["arrived"] == 2 and s["spread_s"] <= 0.10, s
     for uid in (1, 2):
-        lags = _identified_lags(tmp_path / "ident" / f"uav{uid}.csv")
-        assert lags, f"UAV {uid} logged no identification"
-        assert 0.28 <= lags[-1] <= 0.42, (uid, lags)  # within 20 % of what the fake flies, not the belief
+        found = _identified(tmp_path / "ident" / f"uav{uid}.csv")
+        assert found, f"UAV {uid} logged no identification"
+        course, velocity = found[-1]
+        assert 0.28 <= course <= 0.42, (uid, found)  # within 20 % of what the fake flies, not the belief
+        assert 0.24 <= velocity <= 0.36, (uid, found)

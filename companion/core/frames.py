@@ -42,3 +42,8 @@ def yaw_ned_to_enu(yaw_ned_rad: float) -> float:
 def omega_enu_to_yawspeed_deg_s(omega_enu_rad_s: float) -> float:
     """ENU counter-clockwise yaw rate (rad/s) -> MAVSDK ``yawspeed_deg_s`` (clockwise, deg/s)."""
     return -math.degrees(omega_enu_rad_s)
+
+
+def body_yaw_rate_frd_to_omega_enu(yaw_rad_s: float) -> float:
+    """Body FRD yaw rate (about down, clockwise from above; a gyro's z) -> ENU omega (counter-clockwise)."""
+    return -yaw_rad_s

@@ -116,20 +116,27 @@ def _estimate(cost: np.ndarray, evidence: np.ndarray, cfg: IdentConfig) -> tuple
     ti, di = np.unravel_index(flat, j.shape[1:])
     taus = np.asarray(TAUS_S)
     # Parabola through the neighbours on the lag axis (the grid is uneven: use the real abscissae).
-    lo, hi = np.clip(ti - 1, 0, len(taus) - 1), np.clip(ti + 1, 0, len(taus) - 1)
-    rows = np.arange(n)
-    y0, y1, y2 = j[rows, lo, di], j[rows, ti, di], j[rows, hi, di]
-    x0, x1, x2 = taus[lo], taus[ti], taus[hi]
-    inner = (lo < ti) & (ti < hi)
+    lag = refine_on_grid(taus, j[np.arange(n), :, di], ti)
+    dead = np.asarray(DEAD_TICKS)[di] * cfg.dt_s
+    none = evidence == 0
+    return np.where(none, cfg.prior_lag_s, lag), np.where(none, cfg.prior_dead_s, dead)
+
+
+def refine_on_grid(grid: np.ndarray, cost: np.ndarray, best: np.ndarray) -> np.ndarray:
+    """(N,) the minimum of each row of ``cost`` (N, K) on the uneven ``grid`` (K,), refined by the
+    parabola through the best point ``best`` (N,) and its neighbours (clipped to them; the grid
+    point itself at an edge or where the parabola opens downwards)."""
+    lo, hi = np.clip(best - 1, 0, len(grid) - 1), np.clip(best + 1, 0, len(grid) - 1)
+    rows = np.arange(cost.shape[0])
+    y0, y1, y2 = cost[rows, lo], cost[rows, best], cost[rows, hi]
+    x0, x1, x2 = grid[lo], grid[best], grid[hi]
+    inner = (lo < best) & (best < hi)
     den = (x0 - x1) * (x0 - x2) * (x1 - x2)
     den = np.where(inner & (np.abs(den) > 1e-12), den, 1.0)
     pa = (x2 * (y1 - y0) + x1 * (y0 - y2) + x0 * (y2 - y1)) / den
     pb = (x2 * x2 * (y0 - y1) + x1 * x1 * (y2 - y0) + x0 * x0 * (y1 - y2)) / den
     vertex = np.where(inner & (pa > 0), -pb / (2.0 * np.where(pa > 0, pa, 1.0)), x1)
-    lag = np.clip(vertex, x0, x2)
-    dead = np.asarray(DEAD_TICKS)[di] * cfg.dt_s
-    none = evidence == 0
-    return np.where(none, cfg.prior_lag_s, lag), np.where(none, cfg.prior_dead_s, dead)
+    return np.clip(vertex, x0, x2)
 
 
 def restart(state: IdentState) -> IdentState:

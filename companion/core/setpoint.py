@@ -12,12 +12,12 @@ acceleration the *nose* asks for (omega_nose x v, to the left for omega_nose > 0
 A first-order loop then keeps the velocity on the nose at speed v, in the turn and in the
 transients: the course responds to the command exactly as the nose does (the yaw-rate loop),
 one first-order response the identification (:mod:`companion.core.ident`) fits. omega_nose is
-the nose's rate as the law models it (``LawState.omega_act``: the commands through the
-identified lag), not the command: led by the command, the course would run ahead of the nose
-in every change of turn and then fall back, a response no single lag fits (measured: lags of
-0.0-0.17 s identified for a 0.2 s yaw loop, 0.12 s arrival spreads). The gyro would do as well
-(measured: the same figures, also under a wrong belief) but a second 50 Hz MAVSDK subscription
-backed its callbacks up with 20 processes on two cores (the loop stalled 0.5 s).
+the nose's *measured* yaw rate (the gyro; the law's model of it where there is none), not the
+command: led by the command, the course would run ahead of the nose in every change of turn
+and then fall back, a response no single lag fits (measured: lags of 0.0-0.17 s identified for
+a 0.2 s yaw loop, 0.12 s arrival spreads). Led by the law's *model* of the nose, the lead
+follows the identified lag, which the lead itself shortens: a fixed point below the true yaw
+lag (0.23 s identified for a 0.35 s yaw loop in SITL).
 With ``lead_s`` = 0 it is the plain command; a wrong ``lead_s`` leaves a residual lag, which
 the identification measures and the law compensates. Pure, scalar or array.
 """
@@ -31,7 +31,7 @@ import numpy as np
 
 
 def body_velocity(speed_m_s: Any, nose_rate_rad_s: Any, lead_s: Any) -> tuple[Any, Any]:
-    """(forward, left) body velocity [m/s] for the nose's yaw rate (ENU, counter-clockwise)."""
+    """(forward, left) body velocity [m/s] for the nose's measured yaw rate (ENU, counter-clockwise)."""
     return speed_m_s + 0.0 * nose_rate_rad_s, lead_s * nose_rate_rad_s * speed_m_s
 
 

@@ -30,6 +30,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from companion.core.ident import refine_on_grid
+
 TAUS_S = (0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5, 0.6, 0.7, 0.8, 1.0, 1.2)
 
 
@@ -94,18 +96,8 @@ def _estimate(cost: np.ndarray, evidence: np.ndarray, cfg: VelocityIdentConfig) 
     penalty = np.log((taus + eps) / (cfg.prior_lag_s + eps)) ** 2
     best = cost.min(axis=1)
     j = cost + cfg.prior_weight * best[:, None] * penalty[None, :]
-    i = j.argmin(axis=1)
-    lo, hi = np.clip(i - 1, 0, len(taus) - 1), np.clip(i + 1, 0, len(taus) - 1)
-    rows = np.arange(cost.shape[0])
-    y0, y1, y2 = j[rows, lo], j[rows, i], j[rows, hi]
-    x0, x1, x2 = taus[lo], taus[i], taus[hi]
-    inner = (lo < i) & (i < hi)
-    den = (x0 - x1) * (x0 - x2) * (x1 - x2)
-    den = np.where(inner & (np.abs(den) > 1e-12), den, 1.0)
-    pa = (x2 * (y1 - y0) + x1 * (y0 - y2) + x0 * (y2 - y1)) / den
-    pb = (x2 * x2 * (y0 - y1) + x1 * x1 * (y2 - y0) + x0 * x0 * (y1 - y2)) / den
-    vertex = np.where(inner & (pa > 0), -pb / (2.0 * np.where(pa > 0, pa, 1.0)), x1)
-    return np.where(evidence == 0, cfg.prior_lag_s, np.clip(vertex, x0, x2))
+    vertex = refine_on_grid(taus, j, j.argmin(axis=1))
+    return np.where(evidence == 0, cfg.prior_lag_s, vertex)
 
 
 def restart(state: VelocityIdentState) -> VelocityIdentState:

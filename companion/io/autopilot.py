@@ -27,7 +27,12 @@ from mavsdk.plugins.action import Action
 from mavsdk.plugins.offboard import Offboard
 from mavsdk.plugins.telemetry import Telemetry
 
-from companion.core.frames import ned_to_enu, omega_enu_to_yawspeed_deg_s, yaw_ned_to_enu
+from companion.core.frames import (
+    body_yaw_rate_frd_to_omega_enu,
+    ned_to_enu,
+    omega_enu_to_yawspeed_deg_s,
+    yaw_ned_to_enu,
+)
 
 
 @dataclass(frozen=True)
@@ -68,6 +73,7 @@ class Autopilot:
         self.system = None
         self.pos_ned = Latest()
         self.euler = Latest()
+        self.rates = Latest()  # body angular velocity (FRD, rad/s): the gyro
         self.flight_mode = Latest()
         self.armed = Latest()
         self.landed = Latest()
@@ -89,6 +95,7 @@ class Autopilot:
         tel = Telemetry(raw)
         tel.subscribe_position_velocity_ned(lambda d, _u: self.pos_ned.set(d))
         tel.subscribe_attitude_euler(lambda d, _u: self.euler.set(d))
+        tel.subscribe_attitude_angular_velocity_body(lambda d, _u: self.rates.set(d))
         tel.subscribe_flight_mode(lambda d, _u: self.flight_mode.set(d))
         tel.subscribe_armed(lambda d, _u: self.armed.set(d))
         tel.subscribe_landed_state(lambda d, _u: self.landed.set(d))
@@ -113,6 +120,16 @@ class Autopilot:
         vx, vy, _ = ned_to_enu(vel.north_m_s, vel.east_m_s, vel.down_m_s)
         theta = yaw_ned_to_enu(math.radians(e[0].yaw_deg))
         return Pose(x, y, z, theta, min(p[1], e[1]), vx, vy)
+
+    def yaw_rate_enu_rad_s(self, max_age_s: float = 0.2) -> float | None:
+        """The nose's measured yaw rate (ENU, counter-clockwise), None if absent or older than ``max_age_s``.
+
+        MAVSDK fills it from ATTITUDE_QUATERNION's body rates (PX4 streams it at 50 Hz).
+        """
+        r = self.rates.get()
+        if r is None or time.monotonic() - r[1] > max_age_s or not math.isfinite(r[0].yaw_rad_s):
+            return None
+        return body_yaw_rate_frd_to_omega_enu(r[0].yaw_rad_s)
 
     def link_age_s(self) -> float:
         """Seconds since the newest telemetry of any kind (inf before the first)."""
