@@ -356,6 +356,7 @@ class Node:
         held_since: float | None = None  # hovering in place while the pose is stale
         inside = False  # within the arrival radius at the last tick
         prev_xy: tuple[float, float] | None = None  # where the last tick's arrival test stood
+        last_pose_s = float("nan")  # receive time of the pose the last tick used
         while True:
             tick_m = time.monotonic()
             now = clock.now_s()
@@ -393,8 +394,10 @@ class Node:
             # carry the pose to now along the measured velocity (age from above)
             x_now, y_now = pose.x_m + pose.vx_m_s * age, pose.y_m + pose.vy_m_s * age
             course = pose.course_rad(0.5 * u.speed_m_s)
+            fresh = pose.received_s != last_pose_s  # a new sample, not the one an earlier tick had
+            last_pose_s = pose.received_s
             if cfg.control.identify:
-                istate = ident.update(istate, [course], [omega_prev], icfg)
+                istate = ident.update(istate, [course], [omega_prev], icfg, fresh)
             obs = self._obs(x_now, y_now, course, now, float(istate.lag_s[0]), float(istate.dead_s[0]))
             while self.peers.events:  # peer joins, leaves, withdrawals: into the log
                 self.event(self.peers.events.pop(0)[1])
@@ -414,7 +417,7 @@ class Node:
             forward, left = body_velocity(u.speed_m_s, w_nose, float(vstate.lag_s[0]))
             if cfg.control.identify:
                 sp = body_to_world(forward, left, pose.theta_rad + 0.5 * period * w_nose)  # turned with the nose
-                vstate = velocity_ident.update(vstate, [[pose.vx_m_s, pose.vy_m_s]], [sp], vcfg)
+                vstate = velocity_ident.update(vstate, [[pose.vx_m_s, pose.vy_m_s]], [sp], vcfg, fresh)
             await self.ap.send_setpoint(forward, down, float(omega), left)
             sent_m = time.monotonic()
             self.last_setpoint_m = sent_m

@@ -44,7 +44,7 @@ class Fault:
     spread_s: float = 0.15
     max_ratio: float | None = None  # t* / lower bound at most this (the team was not made to wait)
     min_rejected: tuple[str, ...] = ()  # these rejection reasons must have been counted
-    waits_for: int | None = None  # this UAV hovers: every other UAV's deadline must rise meanwhile
+    waits_for: int | None = None  # this UAV hovers: no other UAV's deadline may leave it behind
 
 
 def hostile_peer(cfg: MissionConfig) -> None:
@@ -114,7 +114,7 @@ def catalogue(cfg: MissionConfig) -> dict[str, Fault]:
         ),
         Fault(
             "mocap_dropout",
-            "UAV 2 flies on mocap; 0.5 s mocap blackout: it hovers, the team waits, it resumes",
+            "UAV 2 flies on mocap; 1.2 s mocap blackout (more than its slack): it hovers, the team waits, it resumes",
             Plan(
                 fake_args={
                     1: (
@@ -126,7 +126,7 @@ def catalogue(cfg: MissionConfig) -> dict[str, Fault]:
                     )
                 },
                 fly_args={1: ("--pose", "mocap")},
-                actions=(Action(AT_S, "fake", 1, {"cmd": "mocap_blackout", "s": 0.5}),),
+                actions=(Action(AT_S, "fake", 1, {"cmd": "mocap_blackout", "s": 1.2}),),
             ),
             must_log={2: ("pose stale", "pose back after")},
             waits_for=2,
@@ -279,22 +279,44 @@ def evaluate(fault: Fault, cfg: MissionConfig, out: Path, summary: dict | None, 
     }
 
 
-def _team_waited(uav: int, events: dict, logs: dict) -> list[tuple[str, bool]]:
-    """While ``uav`` hovered, every other UAV's deadline rose (the consensus made them wait)."""
+def _team_waited(uav: int, events: dict, logs: dict, tol_s: float = 0.1) -> list[tuple[str, bool]]:
+    """Nobody left ``uav`` behind: after it hovered and resumed, every other UAV's deadline is at
+    least the hoverer's earliest arrival then (``t + T``, half a second after resuming).
+
+    The deadline need not rise when the hoverer had more slack than the hover cost it (it was
+    early anyway); it must rise by what the hover cost beyond that slack.
+    """
     stale = [t for t, e in events[uav] if e.startswith("pose stale")]
     back = [t for t, e in events[uav] if e.startswith("pose back")]
     if not stale or not back:
         return [(f"UAV {uav} hovered and resumed", False)]
+
+    def fly_rows(path: Path) -> list[dict]:
+        with path.open() as f:
+            return [r for r in csv.DictReader(f) if not r["event"] and r["state"] == "fly"]
+
+    resumed = [r for r in fly_rows(logs[uav]) if float(r["t_s"]) > back[0] + 0.5]
+    if not resumed:
+        return [(f"UAV {uav} flew on after resuming", False)]
+    need = float(resumed[0]["t_s"]) + float(resumed[0]["T_s"])  # its earliest arrival epoch then
     out = []
     for i, path in logs.items():
         if i == uav:
             continue
-        with path.open() as f:
-            rows = [r for r in csv.DictReader(f) if not r["event"] and r["state"] == "fly"]
+        rows = fly_rows(path)
         before = [float(r["value_s"]) for r in rows if float(r["t_s"]) < stale[0]]
         after = [float(r["value_s"]) for r in rows if float(r["t_s"]) > back[0] + 0.5]
-        rise = after[0] - before[-1] if before and after else float("nan")
-        out.append((f"UAV {i} waited: its deadline rose {rise:.2f} s", bool(rise > 0.1)))
+        if not before or not after:
+            out.append((f"UAV {i} flew through UAV {uav}'s hover", False))
+            continue
+        rise, short = after[0] - before[-1], need - after[0]
+        out.append(
+            (
+                f"UAV {i} waited for UAV {uav}: its deadline rose {rise:.2f} s and is {max(short, 0.0):.2f} s short of"
+                f" UAV {uav}'s earliest arrival",
+                bool(short <= tol_s),
+            )
+        )
     return out
 
 

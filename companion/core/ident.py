@@ -84,8 +84,16 @@ def _penalty(cfg: IdentConfig) -> np.ndarray:
     return lag_term + 0.5 * dead_term
 
 
-def update(state: IdentState, course_rad: np.ndarray, omega_held: np.ndarray, cfg: IdentConfig) -> IdentState:
-    """One control period: the course measured now, the command held over the period that ended."""
+def update(
+    state: IdentState, course_rad: np.ndarray, omega_held: np.ndarray, cfg: IdentConfig, fresh: bool = True
+) -> IdentState:
+    """One control period: the course measured now, the command held over the period that ended.
+
+    ``fresh`` False: the pose is the sample an earlier tick already had (a loaded machine, a slow
+    link). The models still step with the command, but nothing is scored, here nor on the next
+    fresh sample (its change would span two periods): a repeated sample reads as "the course
+    stopped" and taught a 0.06 s lag in SITL under load.
+    """
     dt = cfg.dt_s
     taus = np.asarray(TAUS_S)
     a = np.exp(-dt / np.maximum(taus, 1e-9))  # (T,) per-period decay (0 for tau = 0)
@@ -96,8 +104,10 @@ def update(state: IdentState, course_rad: np.ndarray, omega_held: np.ndarray, cf
     dtheta = u * dt + (w - u) * keep[None, :, None]  # (N, T, D) predicted course change
     rate = u + (w - u) * a[None, :, None]
     course = np.asarray(course_rad, dtype=float)
-    seen = np.isfinite(state.course_prev)
-    meas = np.where(seen, course - np.where(seen, state.course_prev, 0.0), 0.0)
+    if not fresh:
+        course = np.full_like(course, np.nan)
+    seen = np.isfinite(state.course_prev) & np.isfinite(course)
+    meas = np.where(seen, np.nan_to_num(course) - np.where(seen, state.course_prev, 0.0), 0.0)
     err = np.angle(np.exp(1j * (meas[:, None, None] - dtheta)))
     spread = dtheta.max(axis=(1, 2)) - dtheta.min(axis=(1, 2))
     excited = seen & (spread > cfg.excitation_rad)

@@ -66,22 +66,33 @@ class VelocityIdentState:
 
 
 def update(
-    state: VelocityIdentState, v_m_s: np.ndarray, setpoint_m_s: np.ndarray, cfg: VelocityIdentConfig
+    state: VelocityIdentState,
+    v_m_s: np.ndarray,
+    setpoint_m_s: np.ndarray,
+    cfg: VelocityIdentConfig,
+    fresh: bool = True,
 ) -> VelocityIdentState:
-    """One period: the velocity measured now (N, 2) and the setpoint sent now, to hold until the next tick."""
+    """One period: the velocity measured now (N, 2) and the setpoint sent now, to hold until the next tick.
+
+    ``fresh`` False (the sample an earlier tick already had): the candidates step with the
+    setpoint, nothing is scored and nobody is pulled.
+    """
     dt = cfg.dt_s
     v = np.asarray(v_m_s, dtype=float).reshape(-1, 2)
+    if not fresh:
+        v = np.full_like(v, np.nan)
     sp = np.asarray(setpoint_m_s, dtype=float).reshape(-1, 2)
     taus = np.asarray(TAUS_S)
     a = np.exp(-dt / np.maximum(taus, 1e-9))[None, :, None]  # (1, K, 1) per-period decay
     started = np.isfinite(state.pred[:, 0, 0])  # the first sample only starts the candidates
+    measured = np.isfinite(v).all(axis=1)
     prev = np.where(started[:, None, None], state.pred, v[:, None, :])
     held = np.where(started[:, None], state.s_prev, v)[:, None, :]
     pred = held + (prev - held) * a  # where each candidate is now
-    err = v[:, None, :] - pred
+    err = np.where(measured[:, None, None], v[:, None, :] - pred, 0.0)
     e2 = (err * err).sum(axis=2)
     spread = np.hypot(*(pred.max(axis=1) - pred.min(axis=1)).T)
-    excited = started & (spread > cfg.excitation_m_s)
+    excited = started & measured & (spread > cfg.excitation_m_s)
     lam = math.exp(-dt / cfg.memory_s)
     cost = np.where(excited[:, None], lam * state.cost + e2, state.cost)
     evidence = state.evidence + excited
