@@ -397,7 +397,10 @@ class Node:
             fresh = pose.received_s != last_pose_s  # a new sample, not the one an earlier tick had
             last_pose_s = pose.received_s
             if cfg.control.identify:
-                istate = ident.update(istate, [course], [omega_prev], icfg, fresh)
+                # The course model holds at speed only: accelerating from hover, the course is the
+                # yaw, then the velocity's direction (one early fit read 0.83 s for a 0.2 s loop).
+                at_speed = math.hypot(pose.vx_m_s, pose.vy_m_s) >= 0.8 * u.speed_m_s
+                istate = ident.update(istate, [course], [omega_prev], icfg, fresh and at_speed)
             obs = self._obs(x_now, y_now, course, now, float(istate.lag_s[0]), float(istate.dead_s[0]))
             while self.peers.events:  # peer joins, leaves, withdrawals: into the log
                 self.event(self.peers.events.pop(0)[1])

@@ -46,6 +46,7 @@ class IdentConfig:
     memory_s: float = 8.0  # forgetting time constant, counted over excited periods only
     prior_weight: float = 0.05  # penalty per (log-lag unit)^2, relative to the best error
     excitation_rad: float = 2e-4  # candidates disagreeing by less than this per period: no evidence
+    min_evidence: int = 1  # the prior stands until this many excited periods
 
 
 @dataclass
@@ -128,7 +129,7 @@ def _estimate(cost: np.ndarray, evidence: np.ndarray, cfg: IdentConfig) -> tuple
     # Parabola through the neighbours on the lag axis (the grid is uneven: use the real abscissae).
     lag = refine_on_grid(taus, j[np.arange(n), :, di], ti)
     dead = np.asarray(DEAD_TICKS)[di] * cfg.dt_s
-    none = evidence == 0
+    none = evidence < cfg.min_evidence
     return np.where(none, cfg.prior_lag_s, lag), np.where(none, cfg.prior_dead_s, dead)
 
 

@@ -43,6 +43,7 @@ class VelocityIdentConfig:
     memory_s: float = 8.0  # forgetting time constant, counted over excited periods only
     excitation_m_s: float = 2e-3  # candidates disagreeing by less than this teach nothing
     pull_s: float = 1.0  # each candidate is pulled towards the measured velocity with this time constant
+    min_evidence: int = 8  # the prior stands until this many excited periods
 
 
 @dataclass
@@ -108,7 +109,7 @@ def _estimate(cost: np.ndarray, evidence: np.ndarray, cfg: VelocityIdentConfig) 
     best = cost.min(axis=1)
     j = cost + cfg.prior_weight * best[:, None] * penalty[None, :]
     vertex = refine_on_grid(taus, j, j.argmin(axis=1))
-    return np.where(evidence == 0, cfg.prior_lag_s, vertex)
+    return np.where(evidence < cfg.min_evidence, cfg.prior_lag_s, vertex)
 
 
 def restart(state: VelocityIdentState) -> VelocityIdentState:
