@@ -402,6 +402,7 @@ class Node:
                 at_speed = math.hypot(pose.vx_m_s, pose.vy_m_s) >= 0.8 * u.speed_m_s
                 istate = ident.update(istate, [course], [omega_prev], icfg, fresh and at_speed)
             obs = self._obs(x_now, y_now, course, now, float(istate.lag_s[0]), float(istate.dead_s[0]))
+            obs.fresh = fresh
             while self.peers.events:  # peer joins, leaves, withdrawals: into the log
                 self.event(self.peers.events.pop(0)[1])
             nmax = self.peers.neighbour_max(now)

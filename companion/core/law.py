@@ -115,6 +115,7 @@ class Obs:
     now_s: Any
     lag_s: Any = None  # believed course lag now (identified); None: LawConfig.yaw_lag_s
     dead_s: Any = 0.0  # believed dead time of the course response
+    fresh: Any = True  # the pose is a new sample (False: one an earlier tick already had, carried)
 
 
 @dataclass
@@ -362,7 +363,10 @@ def _team_deadline(
     # the target and L jumps); it speaks again only once its deadline is ``unlock_s`` past.
     missed = xp.logical_and(state.locked, now > state.lock_deadline_s + cfg.unlock_s)
     locked_prev = xp.logical_and(state.locked, xp.logical_not(missed))
+    # A re-read pose (carried by its velocity, its heading not) is no evidence of being late:
+    # under load each stale stretch raised the sticky deadline a little, and it never came down.
     over = xp.logical_and(own_epoch > base + cfg.raise_deadband_s, xp.logical_not(locked_prev))
+    over = xp.logical_and(over, obs.fresh)
     started = state.over_since_s < float("inf")
     over_since = xp.where(over, xp.where(started, state.over_since_s, now), float("inf"))
     over_min = xp.where(over, xp.where(started, xp.minimum(state.over_min_s, own_epoch), own_epoch), float("inf"))
