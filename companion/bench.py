@@ -88,7 +88,33 @@ def bench_sim(quick: bool) -> None:
     print("  target >= 5e6 robot-steps/s at N = 10,000")
 
 
+def bench_auth() -> None:
+    """Per message: what a sender adds (encode + sign) and a receiver (parse + verify), in us."""
+    from companion import auth, protocol
+
+    k = auth.generate()
+    pub = k.public_key().public_bytes_raw()
+    team = auth.TeamKeys("m", {"uav2": pub})
+    creds = auth.Credentials("ed25519", "uav2", team, k)
+    msg = protocol.PeerValue(2, 1, 1.8e9, 1.8e9 + 20.0, "robust", "fly", None, "0123456789abcdef", "fedcba9876543210")
+    key = protocol.key("m", "peer", 2)
+    data = protocol.encode_peer(msg, "m", creds.sign, creds.team_id)
+
+    def receive() -> None:
+        _, sealed = protocol.decode_peer(data, key)
+        auth.check(creds, sealed, "uav2")
+
+    plain = protocol.encode_peer(msg, "m")
+    send_us = 1e6 / _rate(lambda: protocol.encode_peer(msg, "m", creds.sign, creds.team_id), 1)
+    recv_us = 1e6 / _rate(receive, 1)
+    bare_us = 1e6 / _rate(lambda: protocol.decode_peer(plain, key), 1)
+    print(f"peer message, encode + Ed25519 sign:   {send_us:7.1f} us  ({len(data)} bytes on the wire)")
+    print(f"peer message, parse + Ed25519 verify:  {recv_us:7.1f} us  (parse alone {bare_us:.1f} us)")
+    print("  verification runs on Zenoh's receive thread, only for messages that change something")
+
+
 def run_all(quick: bool = False) -> None:
     bench_length(quick)
     bench_step()
+    bench_auth()
     bench_sim(quick)

@@ -115,7 +115,7 @@ def cmd_fly(args: argparse.Namespace) -> int:
         config_file=args.zenoh_config,
     )
     log_path = args.log.replace("{start}", time.strftime("%Y%m%d-%H%M%S")) if args.log else None
-    opts = NodeOptions(cfg, args.uav, url, zs, log_path, args.pose, args.forward_mocap)
+    opts = NodeOptions(cfg, args.uav, url, zs, log_path, args.pose, args.forward_mocap, keys_dir=args.keys)
     if args.fault_clock_offset:
         from companion import clock
 
@@ -202,7 +202,9 @@ def _replay(args: argparse.Namespace) -> int:
         else:
             view = ProgressView(sys.stderr if args.json else sys.stdout, f"replay {name}")
             try:
-                s = run_sitl(config, args.set or [], out, view)
+                s = run_sitl(
+                    config, args.set or [], out, view, port_offset=args.port_offset, connect=args.zenoh_connect
+                )
             except ReplayError as exc:
                 view.close()
                 print(f"companion replay: {name}: FAILED: {exc}", file=sys.stderr)
@@ -233,6 +235,24 @@ def _replay(args: argparse.Namespace) -> int:
                 f"  {_fmt(s['spread_s'], 4):>8}  {s['ok']}"
             )
     return rc
+
+
+def cmd_keys(args: argparse.Namespace) -> int:
+    from companion.io.keys import make_team
+
+    cfg = load(resolve_config(args.config), args.set or [])
+    out = Path(args.out)
+    if (out / "team.pub.toml").exists() and not args.force:
+        print(f"companion keys: {out} already holds a team's keys (--force makes new ones)", file=sys.stderr)
+        return 2
+    files = make_team(cfg, out)
+    for f in files:
+        print(f"wrote {f}{' (private, 0600)' if f.suffix == '.key' else ''}")
+    print(
+        f"copy {files[0].name} to every companion computer and the mocap host; each uav<id>.key to UAV <id>'s"
+        " companion only, mocap.key to the mocap host only; then `companion fly --keys DIR ...`"
+    )
+    return 0
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
@@ -312,6 +332,9 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT")
     f.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT")
     f.add_argument("--no-multicast", action="store_true", help="no multicast scouting (explicit endpoints only)")
+    f.add_argument(
+        "--keys", metavar="DIR", help="the team's keys (team.pub.toml and this UAV's uav<id>.key; see `companion keys`)"
+    )
     f.add_argument("--log", help="flight log CSV path ({start} becomes the start time, e.g. uav3-{start}.csv)")
     f.add_argument(
         "--fault-stall", metavar="AT_S[:FOR_S]", help="fault injection (SITL): block the event loop FOR_S s at AT_S s"
@@ -330,7 +353,19 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", default="out/replay", help="report directory (one sub-directory per mission)")
     r.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE")
     r.add_argument("--json", action="store_true", help="one JSON object per mission")
+    r.add_argument(
+        "--port-offset", type=int, default=0, help="shift every local port (MAVLink, Zenoh, control): a second replay"
+    )
+    r.add_argument(
+        "--zenoh-connect", action="append", default=[], metavar="ENDPOINT", help="also connect every companion here"
+    )
     r.set_defaults(func=cmd_replay)
+    k = sub.add_parser("keys", help="make a team's Ed25519 keys (one per UAV, one for mocap, and the public table)")
+    k.add_argument("config", nargs="?", help="mission TOML")
+    k.add_argument("--out", required=True, help="output directory (private keys are written 0600)")
+    k.add_argument("--force", action="store_true", help="replace the keys already in --out")
+    k.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE")
+    k.set_defaults(func=cmd_keys)
     pl = sub.add_parser("plot", help="the paper's Fig. 10 from `companion fly` logs")
     pl.add_argument("logs", nargs="+", help="flight log CSVs, one per UAV")
     pl.add_argument("--out", default="plots", help="output directory")

@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from companion.auth import AUTH_MODES
 from companion.core.ident import IdentConfig
 from companion.core.law import LawConfig
 from companion.core.velocity_ident import VelocityIdentConfig
@@ -71,6 +72,10 @@ class Comms:
     loss: float = 0.0
     peer_timeout_s: float = 1.0
     max_plausible_s: float = 600.0  # no peer can make the team wait longer than this
+    # Message authentication (companion.auth): "ed25519" signs and verifies every peer and mocap
+    # message with the team's keys; "none" flies unauthenticated (and says so in the log).
+    auth: str = "ed25519"
+    keys_dir: str = ""  # the team's key directory (companion keys), relative to this file; --keys wins
     # Fault shim (SITL and tests only): inbound peer messages delayed, jittered, lost.
     shim_delay_s: float = 0.0
     shim_jitter_s: float = 0.0
@@ -431,6 +436,8 @@ def _validate(cfg: MissionConfig) -> None:
         if not 0.0 <= getattr(k, name) < 1.0:
             raise ConfigError(f"comms.{name}: must be in [0, 1), got {getattr(k, name)!r}")
     _positive("comms.peer_timeout_s", k.peer_timeout_s)
+    if k.auth not in AUTH_MODES:
+        raise ConfigError(f"comms.auth: unknown mode {k.auth!r} (choose from {', '.join(AUTH_MODES)})")
     _positive("comms.max_plausible_s", k.max_plausible_s)
     for name in ("yaw_rate_lag_s", "velocity_lag_s", "dead_time_s"):
         if getattr(v, name) is not None:
@@ -597,15 +604,20 @@ def parse_override(text: str) -> tuple[str, str, Any]:
     return section, key, value
 
 
+def read_toml(p: Path, missing: str) -> dict[str, Any]:
+    """A TOML file's table, or a :class:`ConfigError` naming the file (``missing``: what to say if absent)."""
+    try:
+        return tomllib.loads(p.read_text())
+    except FileNotFoundError:
+        raise ConfigError(f"{p}: {missing}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{p}: not valid TOML ({exc})") from None
+
+
 def load(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> MissionConfig:
     """Read, apply ``--set`` overrides, validate."""
     p = Path(path)
-    try:
-        data = tomllib.loads(p.read_text())
-    except FileNotFoundError:
-        raise ConfigError(f"{p}: no such config file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{p}: not valid TOML ({exc})") from None
+    data = read_toml(p, "no such config file")
     for text in overrides:
         section, key, value = parse_override(text)
         if section == "uav":

@@ -5,9 +5,13 @@ Lifecycle, every transition logged with its reason:
     CONNECT -> PREFLIGHT -> ARM -> TAKEOFF -> READY -> FLY -> ARRIVED -> DONE
                                          any step -> ABORT (Hold, or Land) -> DONE
 
+- Before CONNECT: the team's keys (``--keys`` / ``comms.keys_dir``, see :mod:`companion.io.keys`);
+  without this UAV's key it refuses to start unless ``comms.auth = "none"``.
 - READY: announce readiness over Zenoh, wait until every UAV of the mission is ready, start at
-  the agreed epoch (last ready stamp + ``flight.start_delay_s``); stream hover setpoints and
-  switch to offboard before it (bounded retries).
+  the agreed epoch (last ready stamp + ``flight.start_delay_s``) and name the run (every
+  member's boot id and that epoch, :meth:`companion.io.peers.PeerLink.agree_run`); stream hover
+  setpoints and switch to offboard before it (bounded retries). Two live companions for one
+  UAV stop the start.
 - FLY: at ``control.rate_hz``: newest pose carried to now by its age, the heading taken as the
   measured course (a multicopter moves along its velocity, which lags its nose), the law (the
   same core function as the simulator),
@@ -36,13 +40,15 @@ from enum import StrEnum
 from mavsdk.asyncio.plugins.telemetry import FlightMode
 
 from companion import clock
+from companion.auth import uav_principal
 from companion.config import MissionConfig, ident_config, law_config, velocity_ident_config
 from companion.core import ident, velocity_ident
 from companion.core.law import LawState, Obs, hold_value, receding_cause, step
 from companion.core.metrics import pass_distance_m
 from companion.core.setpoint import body_to_world, body_velocity
 from companion.io.autopilot import Autopilot, Pose
-from companion.io.flightlog import FlightLog
+from companion.io.flightlog import REJECTED_EVENT, FlightLog
+from companion.io.keys import credentials
 from companion.io.peers import PeerLink
 from companion.io.zenoh_link import ZenohSettings
 
@@ -81,6 +87,7 @@ class NodeOptions:
     forward_mocap: bool = False  # forward the mocap pose to PX4 (VISION_POSITION_ESTIMATE)
     stall_at_s: float | None = None  # fault injection: block the event loop once, this long into FLY
     stall_for_s: float = 2.0
+    keys_dir: str | None = None  # the team's key directory (companion keys); else comms.keys_dir
 
 
 class Watchdog(threading.Thread):
@@ -114,6 +121,8 @@ class Node:
         neighbours = [cfg.uavs[j].id for j in cfg.neighbours(self.idx)]
         edges = [(u.id, cfg.uavs[j].id) for i, u in enumerate(cfg.uavs) for j in cfg.neighbours(i)]
         k = cfg.comms
+        # Refuses here (ConfigError, before any link opens) when the team signs and our key is missing.
+        self.creds = credentials(cfg, uav_principal(opts.uav_id), opts.keys_dir)
         self.peers = PeerLink(
             cfg.mission.name,
             opts.uav_id,
@@ -124,6 +133,7 @@ class Node:
             k.max_plausible_s,
             edges,
             (k.shim_delay_s, k.shim_jitter_s, k.shim_loss),
+            creds=self.creds,
         )
         self.state = State.CONNECT
         target = (self.uav.target_x_m, self.uav.target_y_m, self.uav.speed_m_s, self.uav.max_yaw_rate_rad_s)
@@ -161,6 +171,10 @@ class Node:
                 loop.add_signal_handler(sig, self._on_signal, sig.name)
             except (RuntimeError, ValueError):  # not the main thread (tests run nodes in-process)
                 pass
+        if self.creds.signs:
+            self.event(f"messages signed as {self.creds.principal}, team keys {self.creds.team_id}")
+        else:
+            self.event('warning: comms.auth = "none": messages unsigned, anyone on the network can speak for us')
         try:
             await self.peers.open()
             await self.ap.connect(self.o.connect_url)
@@ -168,7 +182,9 @@ class Node:
                 from companion.io.mocap_source import MocapSource
 
                 fwd = self.ap.system if self.o.forward_mocap else None
-                self.mocap = MocapSource(self.peers.session, self.o.cfg.mission.name, self.o.uav_id, fwd)
+                self.mocap = MocapSource(
+                    self.peers.session, self.o.cfg.mission.name, self.o.uav_id, fwd, creds=self.creds
+                )
             self.goto(State.PREFLIGHT, "autopilot connected")
             await self._preflight()
             self.goto(State.ARM, "preflight done")
@@ -188,7 +204,7 @@ class Node:
             return 1
         finally:
             self.watchdog.stop_event.set()
-            self.event(f"rejected messages: {self.rejected_counts()}")
+            self.event(f"{REJECTED_EVENT}{self.rejected_counts()}")
             self.goto(State.DONE, self.result)
             if self.flog:
                 self.flog.close()
@@ -296,9 +312,13 @@ class Node:
         while True:
             self.peers.publish(my_ready, cfg.control.law, "ready")
             self._check_link()
+            if self.peers.conflicts:
+                u, boots = next(iter(self.peers.conflicts.items()))
+                raise Abort(f"two companions speak for UAV {u} (boots {', '.join(sorted(boots))}): stop the stale one")
             if start_epoch is None and team <= set(self.peers.ready):
                 start_epoch = max(self.peers.ready[i] for i in team) + cfg.flight.start_delay_s
-                self.event(f"team ready: start at epoch {start_epoch:.3f}")
+                run = self.peers.agree_run(start_epoch)
+                self.event(f"team ready: start at epoch {start_epoch:.3f}, run {run}")
                 ready_seen_m = time.monotonic()
             if start_epoch is not None and not clock_checked and time.monotonic() - ready_seen_m > 0.5:
                 clock_checked = True  # half a second of two-way ready traffic, before offboard

@@ -692,7 +692,9 @@ async def _serve(
         from sitl.mocap import MocapPublisher, MocapSettings
 
         session = open_session(mocap["zenoh"])
-        publisher = MocapPublisher(fake, session, mocap["mission"], mocap["uav_id"], MocapSettings(**mocap["settings"]))
+        publisher = MocapPublisher(
+            fake, session, mocap["mission"], mocap["uav_id"], MocapSettings(**mocap["settings"]), mocap["creds"]
+        )
         publisher.start()
     control = None
     if control_port:
@@ -717,7 +719,9 @@ def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(prog="python -m sitl.fake_px4", description="A fake PX4 on MAVLink/UDP.")
     p.add_argument("--instance", type=int, default=0)
     p.add_argument("--config", help="mission TOML: start pose of UAV #instance and the [plant] it flies")
-    p.add_argument("--port-base", type=int, default=14540)
+    p.add_argument("--port-base", type=int, default=14540, help="the companion's UDP port is this + instance")
+    p.add_argument("--local-base", type=int, default=14580, help="this fake's UDP port is this + instance")
+    p.add_argument("--keys", metavar="DIR", help="the team's keys: the simulated mocap signs with mocap.key")
     p.add_argument("--vision", action="store_true", help="no GPS: local position only while vision arrives")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE", help="mission override")
     p.add_argument("--mocap-hz", type=float, default=0.0, help="publish ground truth over Zenoh (0: off)")
@@ -730,14 +734,23 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--control-port", type=int, default=0, help="fault knobs over UDP 127.0.0.1:PORT (0: off)")
     p.add_argument("--refuse-offboard", action="store_true", help="fault: deny every switch to offboard")
     a = p.parse_args(argv)
-    cfg = config_for_instance(a.instance, a.config, a.set, port_base=a.port_base, vision=a.vision)
+    cfg = config_for_instance(
+        a.instance, a.config, a.set, port_base=a.port_base, local_base=a.local_base, vision=a.vision
+    )
     mocap = None
     if a.mocap_hz > 0:
-        from companion.config import load
+        from companion.auth import MOCAP, NONE
+        from companion.config import ConfigError, load
+        from companion.io.keys import credentials
         from companion.io.zenoh_link import ZenohSettings
 
         mission = load(a.config, a.set) if a.config else None
+        try:
+            creds = credentials(mission, MOCAP, a.keys) if mission is not None else NONE
+        except ConfigError as exc:
+            raise SystemExit(f"fake_px4: {exc}") from None
         mocap = {
+            "creds": creds,
             "zenoh": ZenohSettings(
                 listen=tuple(a.zenoh_listen), connect=tuple(a.zenoh_connect), multicast=not a.no_multicast
             ),

@@ -13,7 +13,6 @@ and checks from the flight logs what must hold:
 
 from __future__ import annotations
 
-import ast
 import csv
 import json
 import time
@@ -24,6 +23,7 @@ import numpy as np
 
 from companion.config import MissionConfig, load
 from companion.core.metrics import spread
+from companion.io.flightlog import rejected as rejected_in
 from companion.io.plots import read_flight_log
 from sitl.progress import ProgressView
 from sitl.replay import Action, Plan, ReplayError, first_entry, run_sitl
@@ -47,42 +47,118 @@ class Fault:
     waits_for: int | None = None  # this UAV hovers: no other UAV's deadline may leave it behind
 
 
-def hostile_peer(cfg: MissionConfig) -> None:
-    """A session that is no member: captures real peer messages, then sends poison and replays."""
-    from companion import protocol
+def _outsider_session(cfg: MissionConfig, port_offset: int = 0):
+    """A Zenoh session that is no member, connected to every companion's loopback endpoint."""
     from companion.io.zenoh_link import ZenohSettings, open_session
 
-    base = cfg.flight.zenoh_port_base
-    z = ZenohSettings(connect=tuple(f"tcp/127.0.0.1:{base + i}" for i in range(cfg.n)), multicast=False)
-    s = open_session(z)
+    base = cfg.flight.zenoh_port_base + port_offset
+    return open_session(
+        ZenohSettings(connect=tuple(f"tcp/127.0.0.1:{base + i}" for i in range(cfg.n)), multicast=False)
+    )
+
+
+def _capture(s, cfg: MissionConfig, seconds: float) -> list[tuple[str, bytes]]:
+    from companion import protocol
+
     captured: list[tuple[str, bytes]] = []
     sub = s.declare_subscriber(
         protocol.key(cfg.mission.name, "peer", "*"),
         lambda smp: captured.append((str(smp.key_expr), smp.payload.to_bytes())),
     )
-    time.sleep(1.0)
+    time.sleep(seconds)
     sub.undeclare()
+    return captured
+
+
+def forgeries(
+    cfg: MissionConfig, victim: int, captured: list[tuple[str, bytes]], now: float
+) -> list[tuple[str, bytes]]:
+    """Well-formed lies in ``victim``'s name, each as a real outsider could make them.
+
+    What is on the wire is public (the team fingerprint, the victim's boot and run ids), so the
+    forgeries carry all of it; what the outsider lacks is the victim's private key. Returned as
+    (key, payload) pairs: a raise of 120 s with a sequence number of 2^40 and a withdrawal,
+    unsigned, signed with a guessed key, and as schema 1; a genuine message tampered with and
+    moved to another member's key; a message made for another key table.
+    """
+    from companion import auth, protocol
+
+    mission, law = cfg.mission.name, cfg.control.law
+    theirs = [protocol.unseal(k, d).obj for k, d in captured if protocol.id_from_key(k) == victim]
+    seen = theirs[-1] if theirs else {"team": "", "boot": "", "run": ""}
+    guess = auth.generate().sign  # a key of the outsider's own: a guess at the victim's
+    k = protocol.key(mission, "peer", victim)
+    body = {
+        "v": protocol.VERSION,
+        "team": seen["team"],
+        "boot": seen["boot"],
+        "run": seen["run"],
+        "id": victim,
+        "seq": 2**40,
+        "t": now,
+        "val": now + 120.0,
+        "law": law,
+        "st": "fly",
+    }
+    out = [
+        (k, protocol.seal(k, body)),  # unsigned raise
+        (k, protocol.seal(k, body, guess)),  # raise, signed with a guessed key
+        (k, protocol.seal(k, {**body, "st": "withdrawn"}, guess)),  # withdrawal, guessed key
+        (k, protocol.seal(k, {**body, "st": "withdrawn"})),  # withdrawal, unsigned
+        (k, protocol.seal(k, {**body, "team": "0" * 16}, guess)),  # made for another key table
+        (k, json.dumps({**body, "v": 1}).encode()),  # schema 1, as before signatures
+    ]
+    if captured:
+        ck, data = captured[-1]
+        i = len(data) - 3  # one byte of the JSON body changed: the signature no longer covers it
+        out.append((ck, data[:i] + bytes([data[i] ^ 0x01]) + data[i + 1 :]))
+        other = next((u.id for u in cfg.uavs if protocol.key(mission, "peer", u.id) != ck), None)
+        if other is not None:  # a genuine message moved to another member's key, its id changed to match
+            obj = protocol.unseal(ck, data).obj
+            ok = protocol.key(mission, "peer", other)
+            sig = data[1 : 1 + protocol.SIGNATURE_BYTES]
+            moved = json.dumps({**obj, "id": other}, separators=(",", ":")).encode()
+            out.append((ok, bytes([protocol.TAG_SIGNED]) + sig + moved))
+    return out
+
+
+def outsider(cfg: MissionConfig, seconds: float, rate_hz: float = 50.0, victim: int = 2, port_offset: int = 0) -> None:
+    """A non-member on the team's endpoints: captures a second of traffic, then forges at ``rate_hz``."""
+    s = _outsider_session(cfg, port_offset)
+    try:
+        captured = _capture(s, cfg, 1.0)
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            for k, data in forgeries(cfg, victim, captured, time.time()):
+                s.put(k, data)
+            time.sleep(1.0 / rate_hz)
+    finally:
+        s.close()
+
+
+def hostile_peer(cfg: MissionConfig) -> None:
+    """A session that is no member: captures real peer messages, then forges, poisons and replays."""
+    from companion import protocol
+
+    s = _outsider_session(cfg)
+    captured = _capture(s, cfg, 1.0)
     mission = cfg.mission.name
 
     def put(uav: int | str, body: object, raw: bytes | None = None) -> None:
-        data = raw if raw is not None else json.dumps(body).encode()
-        s.put(protocol.key(mission, "peer", uav), data)
+        k = protocol.key(mission, "peer", uav)
+        s.put(k, raw if raw is not None else protocol.seal(k, body))
 
     for _ in range(5):
         now = time.time()
-        ok = {"v": 1, "id": 2, "seq": 10**9, "t": now, "law": cfg.control.law, "st": "fly"}
-        put(2, raw=b'{"v":1,"id":2,"seq":1000000000,"t":%f,"val":NaN,"law":"robust","st":"fly"}' % now, body=None)
-        put(2, raw=b'{"v":1,"id":2,"seq":1000000000,"t":%f,"val":Infinity,"law":"robust","st":"fly"}' % now, body=None)
-        put(2, {**ok, "val": -5.0})  # negative: implausible
-        put(2, {**ok, "val": now + 1e9})  # absurd: past the plausibility cap
-        put(2, {**ok, "v": 2, "val": now})  # wrong schema version
+        for k, data in forgeries(cfg, 2, captured, now):
+            s.put(k, data)
+        ok = {"v": 2, "team": "", "boot": "", "run": "", "id": 2, "seq": 10**9, "t": now, "law": "robust", "st": "fly"}
         put(2, {**ok, "id": 3, "val": now + 100})  # sender id does not match the key
         put(99, {**ok, "id": 99, "val": now + 100})  # not a member of the team
-        put(2, {**ok, "t": now + 3600, "val": now + 100})  # stamped in the future
         put(2, None, raw=b"x" * (protocol.MAX_PAYLOAD + 1))  # oversized
         put(2, None, raw=bytes(range(256))[:64])  # garbage
         put("not-a-number", {**ok, "val": now})  # a key that names no UAV
-        for k, data in captured:  # replayed: old sequence numbers
+        for k, data in captured:  # genuine messages replayed: old sequence numbers, then old stamps
             s.put(k, data)
         time.sleep(0.3)
     s.close()
@@ -173,21 +249,23 @@ def catalogue(cfg: MissionConfig) -> dict[str, Fault]:
         ),
         Fault(
             "hostile_peer",
-            "a non-member Zenoh session sends NaN, inf, negative, absurd, wrong-version, mis-sent,"
-            " future-stamped, oversized, garbage and replayed peer messages",
+            "a non-member Zenoh session forges well-formed raises and withdrawals (unsigned, signed with a"
+            " guessed key, for another key table, as schema 1), tampers with and re-addresses genuine messages,"
+            " replays them, and sends mis-sent, foreign, oversized and garbage ones",
             Plan(actions=(Action(1.0, "call", call=lambda: hostile_peer(cfg)),)),
             max_ratio=1.10,
             min_rejected=(
-                "peer.non_finite",
-                "peer.implausible",
-                "peer.schema_version",
+                "peer.unsigned",
+                "peer.bad_signature",
+                "peer.other_run",
+                "peer.schema_v1",
                 "peer.sender_mismatch",
                 "peer.not_in_team",
-                "peer.bad_stamp",
                 "peer.oversized",
                 "peer.garbage",
                 "peer.bad_key",
                 "peer.replayed_or_reordered",
+                "peer.stale",
             ),
         ),
     ]
@@ -213,11 +291,9 @@ def evaluate(fault: Fault, cfg: MissionConfig, out: Path, summary: dict | None, 
     texts = {i: [e for _, e in ev] for i, ev in events.items()}
     arrived = {i: next((t for t, e in ev if "-> arrived" in e), None) for i, ev in events.items()}
     rejected: dict[str, int] = {}
-    for tx in texts.values():
-        for e in tx:
-            if e.startswith("rejected messages: "):
-                for k, v in ast.literal_eval(e.removeprefix("rejected messages: ")).items():
-                    rejected[k] = rejected.get(k, 0) + v
+    for p in logs.values():
+        for k, v in rejected_in(p).items():
+            rejected[k] = rejected.get(k, 0) + v
     complete = {i: any("-> done" in e for e in tx) for i, tx in texts.items()}
     checks.append(
         ("every log complete (killed ones excepted)", all(complete[i] for i in logs if i not in fault.killed))

@@ -3,17 +3,19 @@
 Key ``companion/v1/<mission>/mocap/<id>`` (see ``companion.protocol``), ENU, stamped with the
 wall clock at the measurement, at ``rate_hz`` (100 by default), with optional latency, Gaussian
 noise and dropouts (each sample lost with ``dropout`` probability, or all of them during a
-``blackout(seconds)``).
+``blackout(seconds)``). Signed with the team's ``mocap`` key when given credentials (as a
+real mocap bridge is), unsigned otherwise.
 """
 
 from __future__ import annotations
 
 import asyncio
 import random
+import secrets
 import time
 from dataclasses import dataclass
 
-from companion import protocol
+from companion import auth, protocol
 from sitl.fake_px4 import FakePX4
 
 
@@ -28,8 +30,19 @@ class MocapSettings:
 
 
 class MocapPublisher:
-    def __init__(self, fake: FakePX4, session, mission: str, uav_id: int, settings: MocapSettings | None = None):
+    def __init__(
+        self,
+        fake: FakePX4,
+        session,
+        mission: str,
+        uav_id: int,
+        settings: MocapSettings | None = None,
+        creds: auth.Credentials = auth.NONE,
+    ):
         self.fake = fake
+        self.mission = mission
+        self.creds = creds
+        self.boot = secrets.token_hex(8)
         self.settings = settings or MocapSettings()
         self.pub = session.declare_publisher(protocol.key(mission, "mocap", uav_id))
         self.uav_id = uav_id
@@ -77,9 +90,10 @@ class MocapPublisher:
                 y + (g(0, s.noise_m) if s.noise_m else 0.0),
                 z + (g(0, s.noise_m) if s.noise_m else 0.0),
                 yaw + (g(0, s.noise_rad) if s.noise_rad else 0.0),
+                self.boot,
             )
             self.seq += 1
-            data = protocol.encode_mocap(pose)
+            data = protocol.encode_mocap(pose, self.mission, self.creds.sign, self.creds.team_id)
             if s.latency_s > 0:
                 loop.call_later(s.latency_s, self._put, data)
             else:

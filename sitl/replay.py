@@ -26,7 +26,8 @@ import numpy as np
 from companion.config import MissionConfig, load
 from companion.core.dubins import heading_to_target, path_length
 from companion.core.metrics import crossing_time, lower_bound, spread
-from companion.io.flightlog import outcome
+from companion.io.flightlog import outcome, rejected
+from companion.io.keys import make_team
 from companion.io.plots import plot_flight_logs, read_flight_log
 from sitl.progress import ProgressView, read_progress
 
@@ -63,8 +64,12 @@ class Plan:
     may_leave: frozenset[int] = frozenset()  # indices whose companion may end without arriving
 
 
-def control_port(index: int) -> int:
-    return CONTROL_PORT_BASE + index
+MAVLINK_PORT_BASE = 14540  # companion i listens on udp 14540+i (MAVSDK's default), as for PX4 SITL
+FAKE_PORT_BASE = 14580  # fake instance i sends from udp 14580+i
+
+
+def control_port(index: int, offset: int = 0) -> int:
+    return CONTROL_PORT_BASE + offset + index
 
 
 def _started(cfg: MissionConfig, out: Path) -> bool:
@@ -94,9 +99,20 @@ def _stop(procs: list[subprocess.Popen]) -> None:
 
 
 def run_sitl(
-    config: str, sets: list[str], out: Path, view: ProgressView | None = None, plan: Plan | None = None
+    config: str,
+    sets: list[str],
+    out: Path,
+    view: ProgressView | None = None,
+    plan: Plan | None = None,
+    port_offset: int = 0,
+    connect: list[str] | tuple[str, ...] = (),
 ) -> dict:
     """Fly ``config`` in SITL; return the summary of ``companion sim --json`` with engine 'sitl'.
+
+    The team's keys are made afresh in ``out/keys`` for every run (``comms.auth = "ed25519"``,
+    the default), so a replay is authenticated end to end and no two runs share keys.
+    ``port_offset`` shifts every local port (a second replay on the same machine); ``connect``
+    adds Zenoh endpoints every companion connects to (e.g. another replay's).
 
     With a fault ``plan`` the UAVs in ``plan.may_leave`` may end without arriving (the summary
     is then over the others, and ``left`` lists them with their exit status). On failure
@@ -105,7 +121,7 @@ def run_sitl(
     """
     cfg = load(config, sets)
     try:
-        s = _fly_all(cfg, config, sets, out, view, plan)
+        s = _fly_all(cfg, config, sets, out, view, plan, port_offset, tuple(connect))
     except ReplayError as exc:
         exc.evidence = write_failure(cfg, out, str(exc))
         raise
@@ -117,13 +133,24 @@ def run_sitl(
 
 
 def _fly_all(
-    cfg: MissionConfig, config: str, sets: list[str], out: Path, view: ProgressView | None, plan: Plan | None
+    cfg: MissionConfig,
+    config: str,
+    sets: list[str],
+    out: Path,
+    view: ProgressView | None,
+    plan: Plan | None,
+    port_offset: int = 0,
+    connect: tuple[str, ...] = (),
 ) -> dict:
     plan = plan or Plan()
     out.mkdir(parents=True, exist_ok=True)
     n = cfg.n
-    base = cfg.flight.zenoh_port_base
+    base = cfg.flight.zenoh_port_base + port_offset
     set_args = [a for s in sets for a in ("--set", s)]
+    key_args: list[str] = []
+    if cfg.comms.auth != "none":
+        make_team(cfg, out / "keys")
+        key_args = ["--keys", str(out / "keys")]
     fakes, flies, names = [], [], {}
     threads: list[threading.Thread] = []
     done: list[dict] = []  # the actions carried out, with their wall-clock time (logs use it too)
@@ -138,7 +165,12 @@ def _fly_all(
                     "--config",
                     config,
                     "--control-port",
-                    str(control_port(i)),
+                    str(control_port(i, port_offset)),
+                    "--port-base",
+                    str(MAVLINK_PORT_BASE + port_offset),
+                    "--local-base",
+                    str(FAKE_PORT_BASE + port_offset),
+                    *key_args,
                     *set_args,
                     *plan.fake_args.get(i, ()),
                 ],
@@ -151,6 +183,8 @@ def _fly_all(
             for j in range(n):
                 if j != i:
                     zargs += ["--zenoh-connect", f"tcp/127.0.0.1:{base + j}"]
+            for e in connect:
+                zargs += ["--zenoh-connect", e]
             p = _spawn(
                 [
                     "-m",
@@ -160,7 +194,10 @@ def _fly_all(
                     config,
                     "--uav",
                     str(u.id),
+                    "--connect",
+                    f"udpin://0.0.0.0:{MAVLINK_PORT_BASE + port_offset + i}",
                     *zargs,
+                    *key_args,
                     "--log",
                     str(out / f"uav{u.id}.csv"),
                     *set_args,
@@ -186,7 +223,7 @@ def _fly_all(
             while pending and t_fly is not None and time.monotonic() - t_fly >= pending[0].at_s:
                 a = pending.pop(0)
                 done.append({"at_s": a.at_s, "wall_s": time.time(), "kind": a.kind, "index": a.index})
-                threads += _act(a, flies, view.note if view else None)
+                threads += _act(a, flies, view.note if view else None, port_offset)
             if time.monotonic() > limit:
                 raise ReplayError("the flight did not finish in time")
             if view and time.monotonic() >= next_progress:
@@ -211,7 +248,7 @@ def _fly_all(
     return s
 
 
-def _act(a: Action, flies: list[subprocess.Popen], say) -> list[threading.Thread]:
+def _act(a: Action, flies: list[subprocess.Popen], say, port_offset: int = 0) -> list[threading.Thread]:
     """Carry out one fault action now; a "call" runs on its own thread (returned, to join)."""
     from sitl import fake_control
 
@@ -220,7 +257,7 @@ def _act(a: Action, flies: list[subprocess.Popen], say) -> list[threading.Thread
     if a.kind == "kill":
         flies[a.index].kill()
     elif a.kind == "fake":
-        reply = fake_control.send(control_port(a.index), a.command)
+        reply = fake_control.send(control_port(a.index, port_offset), a.command)
         if not reply.get("ok"):
             raise ReplayError(f"fake_px4 instance {a.index} refused {a.command}: {reply.get('error')}")
     elif a.kind == "call" and a.call is not None:
@@ -341,6 +378,7 @@ def summarise(cfg: MissionConfig, logs: list[Path], out: Path, uavs: list | None
         ],
     }
     summary["timing"] = timing(cfg, logs)
+    summary["rejected"] = rejected_by_uav(cfg, out)
     summary["kinematic"] = comparison(cfg)
     plots = plot_flight_logs([str(p) for p in logs], out, f"{cfg.mission.name} (SITL)")
     summary["plots"] = [str(p) for p in plots]
@@ -391,8 +429,25 @@ def report_md(s: dict) -> str:
             f" pose-to-setpoint p99 {t['pose_to_setpoint_p99_ms']:.1f} ms",
             f"- peer value age median {t['peer_age_median_ms']:.1f} ms, p99 {t['peer_age_p99_ms']:.1f} ms",
         ]
+    lines += rejected_md(s.get("rejected", {}))
     lines += [""] + [f"![{Path(p).stem}]({Path(p).name})" for p in s.get("plots", [])]
     return "\n".join(lines) + "\n"
+
+
+def rejected_by_uav(cfg: MissionConfig, out: Path) -> dict[str, dict[str, int]]:
+    """Every companion's refused messages, by ``source.reason``, from its log (UAV id as a string)."""
+    return {str(u.id): rejected(out / f"uav{u.id}.csv") for u in cfg.uavs}
+
+
+def rejected_md(by_uav: dict[str, dict[str, int]]) -> list[str]:
+    reasons = sorted({k for counts in by_uav.values() for k in counts})
+    if not reasons:
+        return ["", "## Rejected messages", "", "None: every message each companion received was accepted."]
+    head = "| reason | " + " | ".join(f"UAV {u}" for u in by_uav) + " |"
+    lines = ["", "## Rejected messages (counted by each companion)", "", head, "|---" * (len(by_uav) + 1) + "|"]
+    for r in reasons:
+        lines.append(f"| {r} | " + " | ".join(str(c.get(r, 0)) for c in by_uav.values()) + " |")
+    return lines
 
 
 def _write_json(out: Path, s: dict) -> None:
@@ -431,6 +486,7 @@ def write_failure(cfg: MissionConfig, out: Path, cause: str) -> dict:
             for u, e in zip(cfg.uavs, ends, strict=True)
         ],
         "plots": [],
+        "rejected": rejected_by_uav(cfg, out),
     }
     if flown:
         try:
@@ -462,6 +518,7 @@ def failure_md(s: dict) -> str:
     lines += [
         f"| {u['id']} | {u['state'] or '-'} | {u['reason']} | {'yes' if u['arrived'] else 'no'} |" for u in s["uavs"]
     ]
+    lines += rejected_md(s.get("rejected", {}))
     if "plot_error" in s:
         lines += ["", f"Plots could not be drawn: {s['plot_error']}"]
     lines += [""] + [f"![{Path(p).stem}]({Path(p).name})" for p in s["plots"]]

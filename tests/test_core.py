@@ -105,17 +105,23 @@ def test_peer_link_logs_a_silent_neighbour_once_and_bounds_values() -> None:
     link = PeerLink("m", 1, [1, 2, 3], [2], ZenohSettings(), timeout_s=1.0, max_plausible_s=60.0)
     t = time.time()
     link._on_peer(
-        protocol.key("m", "peer", 2), protocol.encode_peer(protocol.PeerValue(2, 1, t, t + 10, "robust", "fly"))
+        protocol.key("m", "peer", 2), protocol.encode_peer(protocol.PeerValue(2, 1, t, t + 10, "robust", "fly"), "m")
     )
     assert link.neighbour_max(t) == pytest.approx(t + 10.0)
-    far = protocol.encode_peer(protocol.PeerValue(2, 2, t, t + 1e6, "robust", "fly"))
+    far = protocol.encode_peer(protocol.PeerValue(2, 2, t, t + 1e6, "robust", "fly"), "m")
     link._on_peer(protocol.key("m", "peer", 2), far)
     assert link.rejected["implausible"] == 1  # no peer can make the team wait past the cap
-    link._on_peer(protocol.key("m", "peer", 3), protocol.encode_peer(protocol.PeerValue(3, 1, t, t, "robust", "fly")))
+    link._on_peer(
+        protocol.key("m", "peer", 3), protocol.encode_peer(protocol.PeerValue(3, 1, t, t, "robust", "fly"), "m")
+    )
     assert 3 not in link.table.entries  # in the team but not a neighbour: ignored for the max
-    link._on_peer(protocol.key("m", "peer", 9), protocol.encode_peer(protocol.PeerValue(9, 1, t, t, "robust", "fly")))
+    link._on_peer(
+        protocol.key("m", "peer", 9), protocol.encode_peer(protocol.PeerValue(9, 1, t, t, "robust", "fly"), "m")
+    )
     assert link.rejected["not_in_team"] == 1
-    link._on_peer(protocol.key("m", "peer", 3), protocol.encode_peer(protocol.PeerValue(2, 5, t, t, "robust", "fly")))
+    link._on_peer(
+        protocol.key("m", "peer", 3), protocol.encode_peer(protocol.PeerValue(2, 5, t, t, "robust", "fly"), "m")
+    )
     assert link.rejected["sender_mismatch"] == 1
     assert link.neighbour_max(t + 2.0) == -math.inf
     link.neighbour_max(t + 3.0)

@@ -75,10 +75,11 @@ def test_the_fault_suite_survives_every_fault(tmp_path: Path) -> None:
     assert [p["part"] for p in rows["split_ring"]["parts"]] == [[2], [4, 5]]
     assert rows["peer_delay"]["rejected"]["shim.lost"] > 0  # the shim really dropped messages
     hostile = rows["hostile_peer"]["rejected"]
-    assert hostile["peer.non_finite"] > 0 and hostile["peer.replayed_or_reordered"] > 0
+    for reason in ("peer.bad_signature", "peer.unsigned", "peer.other_run", "peer.stale", "peer.replayed_or_reordered"):
+        assert hostile[reason] > 0, (reason, hostile)  # forged, foreign and replayed: refused, counted
     assert rows["hostile_peer"]["ratio"] <= 1.10  # nobody was made to wait for the poison
     table = (tmp_path / "faults.md").read_text()
-    assert "| kill_one | yes |" in table and "peer.implausible" in table
+    assert "| kill_one | yes |" in table and "peer.bad_signature" in table
     time.sleep(0.5)
     assert not pgrep(str(cfg))  # every child stopped
 
@@ -137,23 +138,25 @@ def test_two_way_clock_offset_separates_latency_from_offset() -> None:
     # UAV 2's clock is 80 ms behind UAV 1's; the network takes 30 ms each way.
     one._on_peer(
         "companion/v1/m/peer/2",
-        protocol.encode_peer(protocol.PeerValue(2, 1, now - 0.03 - 0.08, now, "robust", "ready")),
+        protocol.encode_peer(protocol.PeerValue(2, 1, now - 0.03 - 0.08, now, "robust", "ready"), "m"),
     )
     age_12 = one.clock_age_min[2]  # 0.03 + 0.08
     two.clock_age_min = {1: 0.03 - 0.08}
-    msg = protocol.decode_peer(
-        protocol.encode_peer(protocol.PeerValue(2, 2, now - 0.11, now, "robust", "ready", {1: two.clock_age_min[1]})), 2
+    data = protocol.encode_peer(
+        protocol.PeerValue(2, 2, now - 0.11, now, "robust", "ready", {1: two.clock_age_min[1]}), "m"
     )
+    msg, _ = protocol.decode_peer(data, "companion/v1/m/peer/2")
     assert msg.ages == {1: -0.05}
-    one._on_peer("companion/v1/m/peer/2", protocol.encode_peer(msg))
+    one._on_peer("companion/v1/m/peer/2", data)
     off = one.clock_offsets(0.05)
     assert abs(off[2] - 0.08) < 5e-3 and abs(age_12 - 0.11) < 5e-3  # offset 80 ms, latency cancelled
     assert one.clock_offsets(0.1) == {}  # within a 100 ms tolerance
     pl = link(1)
     pl.clock_age_min, pl.their_age_min = {2: 0.13}, {2: 0.13}  # 130 ms latency, no offset: fine
     assert pl.clock_offsets(0.05) == {}
+    bad = b'\x01{"v":2,"id":2,"seq":3,"t":1,"val":1,"law":"robust","st":"ready","ages":{"x":1}}'
     with pytest.raises(protocol.ProtocolError):
-        protocol.decode_peer(b'{"v":1,"id":2,"seq":3,"t":1,"val":1,"law":"robust","st":"ready","ages":{"x":1}}')
+        protocol.decode_peer(bad, "companion/v1/m/peer/2")
 
 
 def test_a_hovering_uav_raises_the_team_deadline_as_time_passes() -> None:

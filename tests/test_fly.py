@@ -37,6 +37,11 @@ def read_log(path: Path) -> tuple[list[dict], list[str]]:
 
 def test_two_companions_fly_table1_set1_and_arrive_together(tmp_path: Path) -> None:
     mission = sitl_mission(tmp_path)
+    keys = tmp_path / "keys"
+    made = subprocess.run(
+        [sys.executable, "-m", "companion.cli", "keys", str(mission), "--out", str(keys)], cwd=ROOT, timeout=60
+    )
+    assert made.returncode == 0
     procs = [
         subprocess.Popen(
             [sys.executable, "-m", "sitl.fake_px4", "--instance", str(i), "--config", str(mission)],
@@ -67,6 +72,8 @@ def test_two_companions_fly_table1_set1_and_arrive_together(tmp_path: Path) -> N
                         "--no-multicast",
                         "--log",
                         str(tmp_path / f"uav{uav}.csv"),
+                        "--keys",
+                        str(keys),
                     ],
                     cwd=ROOT,
                     stdout=subprocess.PIPE,

@@ -11,7 +11,9 @@ import csv
 import time
 from pathlib import Path
 
+from companion.auth import MOCAP
 from companion.config import load
+from companion.io.keys import credentials, make_team
 from companion.io.zenoh_link import loopback, open_session
 from companion.node import Node, NodeOptions
 from sitl import px4
@@ -30,8 +32,10 @@ def mission(tmp: Path, uavs: int = 1, extra: str = "") -> Path:
     if uavs == 1:
         text = text[: text.index("[[uav]]\nid = 2")]
     text = text.replace("[avoidance]", extra + "\n[avoidance]") if extra else text
+    text = text.replace("[comms]\n", '[comms]\nkeys_dir = "keys"\n')  # signed, as flown
     p = tmp / "m.toml"
     p.write_text(text)
+    make_team(load(p), tmp / "keys")
     return p
 
 
@@ -60,7 +64,7 @@ async def fly_one(
     pub = session = None
     if pose == "mocap":
         session = open_session(loopback(port + 20, [port]))
-        pub = MocapPublisher(fake, session, cfg.mission.name, 1)
+        pub = MocapPublisher(fake, session, cfg.mission.name, 1, creds=credentials(cfg, MOCAP))
         pub.start()
     node = Node(
         NodeOptions(

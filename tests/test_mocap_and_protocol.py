@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import math
 import time
 
 import pytest
@@ -28,7 +27,7 @@ def test_mocap_stream_rate_pose_latency_and_blackout() -> None:
             b,
             protocol.key("m", "mocap", "*"),
             loop,
-            lambda k, d: got.append((time.time(), protocol.decode_mocap(d, protocol.id_from_key(k)))),
+            lambda k, d: got.append((time.time(), protocol.decode_mocap(d, k)[0])),
         )
         await asyncio.sleep(0.5)  # let the sessions find each other
         pub.start()
@@ -58,27 +57,39 @@ def test_mocap_stream_rate_pose_latency_and_blackout() -> None:
 
 
 def test_peer_and_mocap_payloads_round_trip_and_reject() -> None:
-    pv = protocol.PeerValue(3, 17, 1000.5, 1015.25, "robust", "fly")
-    assert protocol.decode_peer(protocol.encode_peer(pv), 3) == pv
-    mp = protocol.MocapPose(2, 1, 5.0, 1.0, 2.0, 1.0, 0.3)
-    assert protocol.decode_mocap(protocol.encode_mocap(mp), 2) == mp
-    good = json.loads(protocol.encode_peer(pv))
+    pv = protocol.PeerValue(3, 17, 1000.5, 1015.25, "robust", "fly", boot="b0", run="r1")
+    k3 = protocol.key("m", "peer", 3)
+    assert protocol.decode_peer(protocol.encode_peer(pv, "m"), k3)[0] == pv
+    mp = protocol.MocapPose(2, 1, 5.0, 1.0, 2.0, 1.0, 0.3, "boot")
+    assert protocol.decode_mocap(protocol.encode_mocap(mp, "m"), protocol.key("m", "mocap", 2))[0] == mp
+    good = json.loads(protocol.encode_peer(pv, "m")[1:])
 
-    def reason(obj_or_bytes, key_id=3) -> str:
-        data = obj_or_bytes if isinstance(obj_or_bytes, bytes) else json.dumps(obj_or_bytes).encode()
+    def reason(obj_or_bytes, k=k3) -> str:
+        if isinstance(obj_or_bytes, bytes):
+            data = obj_or_bytes
+        else:
+            data = bytes([protocol.TAG_UNSIGNED]) + json.dumps(obj_or_bytes).encode()
         with pytest.raises(protocol.ProtocolError) as exc:
-            protocol.decode_peer(data, key_id)
+            protocol.decode_peer(data, k)
         return exc.value.reason
 
     assert reason(b"\xff\x00garbage") == "garbage"
-    assert reason(b"[1, 2]") == "garbage"
-    assert reason(b"x" * 600) == "oversized"
-    assert reason({**good, "v": 2}) == "schema_version"
+    assert reason(b"\x01[1, 2]") == "garbage"
+    assert reason(b"\x02" + b"s" * 64 + b"{no") == "garbage"
+    assert reason(b"\x02short") == "garbage"
+    assert reason(b"") == "garbage"
+    assert reason(b"x" * (protocol.MAX_PAYLOAD + 1)) == "oversized"
+    # schema 1 (bare, unsigned JSON) is refused by name, whatever it says
+    assert reason(b'{"v":1,"id":3,"seq":1,"t":1.0,"val":1.0,"law":"robust","st":"fly"}') == "schema_v1"
+    assert reason({**good, "v": 3}) == "schema_version"
     assert reason({**good, "val": "soon"}) == "schema"
-    assert reason(b'{"v":1,"id":3,"seq":1,"t":1.0,"val":NaN,"law":"robust","st":"fly"}') == "non_finite"
-    assert reason(b'{"v":1,"id":3,"seq":1,"t":1.0,"val":Infinity,"law":"robust","st":"fly"}') == "non_finite"
-    assert reason(good, key_id=4) == "sender_mismatch"
+    assert reason({**good, "boot": 7}) == "schema"
+    assert reason({**good, "run": "r" * 40}) == "schema"
+    nan = json.dumps({**good, "val": float("nan")}).encode()
+    assert reason(b"\x01" + nan) == "non_finite"
+    assert reason(b"\x01" + nan.replace(b"NaN", b"Infinity")) == "non_finite"
+    assert reason(good, k=protocol.key("m", "peer", 4)) == "sender_mismatch"
     with pytest.raises(protocol.ProtocolError):
         protocol.id_from_key("companion/v1/m/peer/abc")
     assert protocol.id_from_key(protocol.key("m", "peer", 12)) == 12
-    assert math.isfinite(protocol.decode_peer(protocol.encode_peer(pv)).value)
+    assert protocol.kind_from_key(protocol.key("m", "mocap", 12)) == "mocap"

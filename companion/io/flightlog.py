@@ -139,3 +139,27 @@ def outcome(path: str | Path) -> Outcome:
                 why = reason or head
                 arrived = arrived or state == "arrived"
     return Outcome(state, why, arrived)
+
+
+REJECTED_EVENT = "rejected messages: "  # the node's last words: every message it refused, by reason
+
+
+def rejected(path: str | Path) -> dict[str, int]:
+    """What the companion refused, by ``source.reason`` (its ``rejected messages`` event; {} if none)."""
+    import ast
+
+    p = Path(path)
+    if not p.exists():
+        return {}
+    out: dict[str, int] = {}
+    with p.open(newline="") as f:
+        for row in csv.DictReader(f):
+            ev = row.get("event") or ""
+            if ev.startswith(REJECTED_EVENT):
+                try:
+                    counts = ast.literal_eval(ev.removeprefix(REJECTED_EVENT))
+                except (ValueError, SyntaxError):
+                    continue
+                for k, v in counts.items():
+                    out[k] = out.get(k, 0) + int(v)
+    return out

@@ -5,6 +5,11 @@ synchronised), not from its arrival, so mocap latency is part of the pose age. T
 (for course steering) is the smoothed difference of successive samples' stamps. Optionally
 forwards each pose to PX4 as VISION_POSITION_ESTIMATE (MAVSDK mocap plugin) at most
 ``forward_hz`` times a second, as EKF2 wants for flight on mocap.
+
+Every sample is authenticated (:mod:`companion.auth`: signed by the team's ``mocap`` key) on
+Zenoh's thread before it can become the pose; a forged pose steers nothing. Within one
+publisher process (its ``boot``) the sequence must rise; a new boot (the publisher restarted) is
+taken only with a newer stamp than the last accepted one, so a replayed old stream is refused.
 """
 
 from __future__ import annotations
@@ -15,17 +20,28 @@ import time
 from collections import Counter
 from concurrent.futures import ThreadPoolExecutor
 
-from companion import clock, protocol
+from companion import auth, clock, protocol
 from companion.core.frames import enu_to_ned, yaw_enu_to_ned
 from companion.io.autopilot import Pose
 from companion.io.zenoh_link import subscribe_to_loop
 
 
 class MocapSource:
-    def __init__(self, session, mission: str, uav_id: int, forward_system=None, forward_hz: float = 40.0) -> None:
+    def __init__(
+        self,
+        session,
+        mission: str,
+        uav_id: int,
+        forward_system=None,
+        forward_hz: float = 40.0,
+        creds: auth.Credentials = auth.NONE,
+    ) -> None:
         self.uav_id = uav_id
+        self.creds = creds
         self.latest: Pose | None = None
         self.last_seq = -1
+        self.last_boot: str | None = None
+        self.last_stamp_s = -math.inf
         self._prev: protocol.MocapPose | None = None
         self._v = (0.0, 0.0)
         self.rejected: Counter = Counter()
@@ -38,19 +54,32 @@ class MocapSource:
 
             self._fwd = Mocap(forward_system._system)
             self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mocap-forward")
-        loop = asyncio.get_running_loop()
-        self.sub = subscribe_to_loop(session, protocol.key(mission, "mocap", uav_id), loop, self._on_sample)
+        self.sub = None
+        if session is not None:  # (None: samples are fed to _on_sample by hand, as in tests)
+            k = protocol.key(mission, "mocap", uav_id)
+            self.sub = subscribe_to_loop(session, k, asyncio.get_running_loop(), self._accept, self._screen)
+
+    def _screen(self, key: str, data: bytes) -> protocol.MocapPose | str:
+        """Zenoh's thread: parse and authenticate; the pose or a rejection reason."""
+        try:
+            p, sealed = protocol.decode_mocap(data, key)
+            auth.check(self.creds, sealed, auth.MOCAP)
+        except protocol.ProtocolError as exc:
+            return exc.reason
+        return p
 
     def _on_sample(self, key: str, data: bytes) -> None:
-        try:
-            p = protocol.decode_mocap(data, protocol.id_from_key(key))
-        except protocol.ProtocolError as exc:
-            self.rejected[exc.reason] += 1
+        self._accept(self._screen(key, data))
+
+    def _accept(self, p: protocol.MocapPose | str) -> None:
+        if isinstance(p, str):
+            self.rejected[p] += 1
             return
-        if p.seq <= self.last_seq:
+        same_boot = p.boot == self.last_boot
+        if (same_boot and p.seq <= self.last_seq) or (not same_boot and p.stamp_s <= self.last_stamp_s):
             self.rejected["replayed_or_reordered"] += 1
             return
-        self.last_seq = p.seq
+        self.last_seq, self.last_boot, self.last_stamp_s = p.seq, p.boot, p.stamp_s
         self._v = self._velocity(p)
         age = max(0.0, clock.now_s() - p.stamp_s)
         self.latest = Pose(p.x_m, p.y_m, p.z_m, p.yaw_rad, time.monotonic() - age, *self._v)
@@ -86,6 +115,7 @@ class MocapSource:
 
     def close(self) -> None:
         try:
-            self.sub.undeclare()
+            if self.sub is not None:
+                self.sub.undeclare()
         except Exception:  # noqa: BLE001
             pass

@@ -6,21 +6,34 @@ Every companion publishes a :class:`companion.protocol.PeerValue` on
 consensus table; readiness is read from *every* UAV of the mission (the start needs all).
 Every rejected message is counted by reason; none can raise the team's value past the
 plausibility window.
+
+Who is heard (:mod:`companion.auth`): a message counts only when it is signed by the member its
+key names, for this team's key table; a forged one, whatever its sequence number, changes
+nothing and locks nobody out. Of a member's messages, those of its run only: each member's boot
+id is pinned by its first ready message, the run id agreed at the start (:meth:`agree_run`)
+rides on everything said after it. A genuine message replayed later than ``timeout_s`` is
+``stale``. Liveliness tokens are not signed, so their loss withdraws a member only once its
+signed messages have stopped too.
 """
 
 from __future__ import annotations
 
 import asyncio
+import hashlib
 import logging
+import math
 import random
+import secrets
 from collections import Counter
 from dataclasses import dataclass, field
 
-from companion import clock, protocol
+from companion import auth, clock, protocol
 from companion.core.consensus import NeighbourTable
 from companion.io.zenoh_link import ZenohSettings, open_session, subscribe_to_loop
 
 log = logging.getLogger("companion.peers")
+
+ALIVE_CONFIRM_S = 0.1  # a lost liveliness token withdraws a member whose messages stopped this long
 
 
 @dataclass
@@ -43,6 +56,11 @@ class PeerLink:
     clock_age_min: dict[int, float] = field(default_factory=dict)  # uav id -> min(receive - stamp) [s]
     their_age_min: dict[int, float] = field(default_factory=dict)  # uav id -> its min for our messages
     shimmed: Counter = field(default_factory=Counter)
+    creds: auth.Credentials = auth.NONE  # the team's keys and ours (companion.auth)
+    boots: dict[int, str] = field(default_factory=dict)  # uav id -> the boot id it announced ready with
+    boot_heard_s: dict[int, float] = field(default_factory=dict)  # uav id -> last message of that boot
+    heard_s: dict[int, float] = field(default_factory=dict)  # uav id -> last authenticated message [epoch s]
+    conflicts: dict[int, set[str]] = field(default_factory=dict)  # two live processes claim one UAV
 
     def __post_init__(self) -> None:
         self.table = NeighbourTable(frozenset(self.neighbours), self.timeout_s)
@@ -51,6 +69,11 @@ class PeerLink:
         self.silent: set[int] = set()
         self.part: frozenset[int] = frozenset(self.team)
         self.rng = random.Random(self.uav_id)
+        self.team_set = frozenset(self.team)
+        self.boot = secrets.token_hex(8)  # this process, for its life
+        self.boots[self.uav_id] = self.boot
+        self.run = ""  # agreed at the start (agree_run)
+        self.loop: asyncio.AbstractEventLoop | None = None
 
     async def open(self) -> None:
         loop = asyncio.get_running_loop()
@@ -59,8 +82,10 @@ class PeerLink:
         s = self.session
         self.pub = s.declare_publisher(protocol.key(self.mission, "peer", self.uav_id))
         self.token = s.liveliness().declare_token(protocol.key(self.mission, "alive", self.uav_id))
-        handler = self._on_peer if self.shim == (0.0, 0.0, 0.0) else self._through_shim
-        self.sub = subscribe_to_loop(s, protocol.key(self.mission, "peer", "*"), loop, handler)
+        if self.shim == (0.0, 0.0, 0.0):  # parse and verify on Zenoh's thread, accept on the loop
+            self.sub = subscribe_to_loop(s, protocol.key(self.mission, "peer", "*"), loop, self._accept, self._screen)
+        else:
+            self.sub = subscribe_to_loop(s, protocol.key(self.mission, "peer", "*"), loop, self._through_shim)
 
         def on_alive(sample) -> None:
             try:
@@ -86,8 +111,23 @@ class PeerLink:
         ages = None
         if state == "ready":  # what the neighbours need for the two-way clock estimate
             ages = {u: a for u, a in self.clock_age_min.items() if u in self.table.neighbours} or None
-        msg = protocol.PeerValue(self.uav_id, self.seq, clock.now_s(), float(value), law, state, ages)
-        self.pub.put(protocol.encode_peer(msg))
+        msg = protocol.PeerValue(
+            self.uav_id, self.seq, clock.now_s(), float(value), law, state, ages, self.boot, self.run
+        )
+        self.pub.put(protocol.encode_peer(msg, self.mission, self.creds.sign, self.creds.team_id))
+
+    def agree_run(self, start_epoch: float) -> str:
+        """Name the run the team agreed on: every member's boot id and the start epoch, hashed.
+
+        Every member computes it from the same ready messages, so all get the same id; a process
+        of another run (a stale companion, another team) has another boot or epoch, and what it
+        says after the start is refused as ``other_run``.
+        """
+        h = hashlib.sha256(f"{self.mission}|{self.creds.team_id}|{start_epoch!r}".encode())
+        for u in sorted(self.team):
+            h.update(f"|{u}:{self.boots.get(u, '')}".encode())
+        self.run = h.hexdigest()[:16]
+        return self.run
 
     def _through_shim(self, key: str, data: bytes) -> None:
         """Fault injection on the inbound path: loss, then delay plus uniform jitter (may reorder)."""
@@ -99,19 +139,74 @@ class PeerLink:
         self.loop.call_later(delay_s + self.rng.uniform(0.0, jitter_s), self._on_peer, key, data)
 
     def _on_peer(self, key: str, data: bytes) -> None:
+        self._accept(self._screen(key, data))
+
+    def _screen(self, key: str, data: bytes) -> protocol.PeerValue | str | None:
+        """Parse and authenticate (on Zenoh's thread): the message, a rejection reason, or None.
+
+        None: nothing for us (our own echo; a non-neighbour's flight value, which changes
+        nothing here and so costs no signature check). Everything else is verified before it
+        can touch the table, the readiness or the withdrawals.
+        """
         try:
             sender = protocol.id_from_key(key)
-            msg = protocol.decode_peer(data, sender)
+            msg, sealed = protocol.decode_peer(data, key)
         except protocol.ProtocolError as exc:
-            self.rejected[exc.reason] += 1
-            return
+            return exc.reason
         if sender == self.uav_id:
+            return None
+        if sender not in self.team_set:
+            return "not_in_team"
+        if msg.state == "fly" and sender not in self.table.neighbours:
+            return None
+        try:
+            auth.check(self.creds, sealed, auth.uav_principal(sender))
+        except protocol.ProtocolError as exc:
+            return exc.reason
+        return msg
+
+    def _run_reason(self, msg: protocol.PeerValue, now: float) -> str | None:
+        """Is this authenticated message of our run? Pins each member's boot at its first ready."""
+        sender = msg.uav_id
+        if msg.run:  # said after its start: the agreed run or nothing
+            return None if msg.run == self.run else "other_run"
+        pinned = self.boots.get(sender)
+        if pinned is None:
+            if msg.state == "ready":
+                self.boots[sender] = msg.boot
+            self.boot_heard_s[sender] = now
+            return None
+        if msg.boot == pinned:
+            self.boot_heard_s[sender] = now
+            return None
+        if msg.state == "ready" and not self.run and now - self.boot_heard_s.get(sender, now) > self.timeout_s:
+            # The pinned process went quiet before the start: a restart. The new one replaces it.
+            self.boots[sender], self.boot_heard_s[sender] = msg.boot, now
+            self.ready.pop(sender, None)
+            self.events.append((now, f"peer {sender} restarted before the start (boot {msg.boot})"))
+            return None
+        if msg.state == "ready" and sender not in self.conflicts:
+            self.conflicts[sender] = {pinned, msg.boot}
+            self.events.append((now, f"two companions speak for UAV {sender} (boots {pinned}, {msg.boot})"))
+        return "other_run"
+
+    def _accept(self, result: protocol.PeerValue | str | None) -> None:
+        """On the event loop: count a rejection, or let an authenticated message in."""
+        if result is None:
             return
-        if sender not in self.team:
-            self.rejected["not_in_team"] += 1
+        if isinstance(result, str):
+            self.rejected[result] += 1
             return
-        now = clock.now_s()
+        msg, sender, now = result, result.uav_id, clock.now_s()
         age = now - msg.stamp_s  # transit time plus the clock offset between us
+        if age > self.timeout_s:  # a genuine message, replayed late
+            self.rejected["stale"] += 1
+            return
+        reason = self._run_reason(msg, now)
+        if reason:
+            self.rejected[reason] += 1
+            return
+        self.heard_s[sender] = now
         self.clock_age_min[sender] = min(age, self.clock_age_min.get(sender, age))
         if msg.ages and self.uav_id in msg.ages:
             self.their_age_min[sender] = msg.ages[self.uav_id]
@@ -141,11 +236,23 @@ class PeerLink:
         if "DELETE" in kind.upper():
             self.alive.discard(uid)
             self.events.append((clock.now_s(), f"peer {uid} liveliness lost"))
-            if uid in self.table.neighbours:
-                self.table.withdraw(uid)
-            self._check_split()
+            # Liveliness is not signed: withdraw only if the member's signed messages stopped too
+            # (a live member speaks every tick), so a forged token taken back withdraws nobody.
+            if self.loop is not None:
+                self.loop.call_later(ALIVE_CONFIRM_S, self._confirm_lost, uid, clock.now_s())
+            else:
+                self._confirm_lost(uid, clock.now_s())
         else:
             self.alive.add(uid)
+
+    def _confirm_lost(self, uid: int, lost_s: float) -> None:
+        if self.heard_s.get(uid, -math.inf) > lost_s:
+            self.alive.add(uid)
+            self.events.append((clock.now_s(), f"peer {uid} still speaks: liveliness loss ignored"))
+            return
+        if uid in self.table.neighbours:
+            self.table.withdraw(uid)
+        self._check_split()
 
     def reachable(self) -> frozenset[int]:
         """The UAVs still alive that this one can reach along the mission graph (itself included)."""

@@ -11,6 +11,7 @@ import asyncio
 import json
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import Any
 
 import zenoh
 
@@ -61,13 +62,25 @@ def open_session(settings: ZenohSettings) -> zenoh.Session:
 
 
 def subscribe_to_loop(
-    session: zenoh.Session, key_expr: str, loop: asyncio.AbstractEventLoop, handler: Callable[[str, bytes], None]
+    session: zenoh.Session,
+    key_expr: str,
+    loop: asyncio.AbstractEventLoop,
+    handler: Callable[..., None],
+    prepare: Callable[[str, bytes], Any] | None = None,
 ) -> zenoh.Subscriber:
-    """Subscribe; ``handler(key, payload)`` runs on the event loop thread."""
+    """Subscribe; ``handler(key, payload)`` runs on the event loop thread.
+
+    With ``prepare``, ``prepare(key, payload)`` runs first on Zenoh's thread (parsing, signature
+    checks: work kept off the control loop) and ``handler`` gets its result alone.
+    """
 
     def on_sample(sample: zenoh.Sample) -> None:
+        k, data = str(sample.key_expr), sample.payload.to_bytes()
         try:
-            loop.call_soon_threadsafe(handler, str(sample.key_expr), sample.payload.to_bytes())
+            if prepare is None:
+                loop.call_soon_threadsafe(handler, k, data)
+            else:
+                loop.call_soon_threadsafe(handler, prepare(k, data))
         except RuntimeError:  # loop closed while Zenoh still delivers: nothing to hand to
             pass
 
