@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from companion.auth import AUTH_MODES
+from companion.core.cbf import CbfConfig
 from companion.core.ident import IdentConfig
 from companion.core.law import LawConfig
 from companion.core.velocity_ident import VelocityIdentConfig
@@ -151,9 +152,15 @@ class Sim:
 
 @dataclass(frozen=True)
 class Avoidance:
+    """Keeping the UAVs apart (companion.core.cbf; the paper's trigger rule for comparison)."""
+
     enabled: bool = False
-    disk_radius_m: float = 0.5  # r_c; the safety circle is 2 r_c
-    trigger_distance_m: float = 0.0  # d_s; 0: the paper's bound plus 10 %
+    method: str = "paper"  # "paper": both turn left at full rate (Sim 3); "cbf": the filter of core/cbf.py
+    disk_radius_m: float = 0.5  # r_c; two UAVs are apart while their disks do not touch (2 r_c)
+    trigger_distance_m: float = 0.0  # method "paper": d_s; 0: the paper's bound plus 10 %
+    gamma_per_s: float = 1.0  # method "cbf": how fast the barrier may fall (larger: later, harder swerves)
+    margin_m: float = 0.1  # method "cbf": added to 2 r_c for the sampled loop and the response lag
+    range_s: float = 2.0  # method "cbf": the horizon: a pair that would come too close within it is steered apart
 
 
 @dataclass(frozen=True)
@@ -224,6 +231,11 @@ class Generator:
     yaw_rate_min_rad_s: float = 1.0
     yaw_rate_max_rad_s: float = 2.0
     targets: str = "random"  # "random" (in the disc) or "common" (the origin)
+    min_spacing_m: float = 3.0  # kind "crossing": starts, and targets, at least this far apart
+
+
+GENERATORS = ("random_disc", "crossing")
+AVOIDANCE_METHODS = ("cbf", "paper")
 
 
 @dataclass(frozen=True)
@@ -486,6 +498,11 @@ def _validate(cfg: MissionConfig) -> None:
     if cfg.arena.margin_m is not None:
         _positive("arena.margin_m", cfg.arena.margin_m, strict=False)
     _positive("avoidance.trigger_distance_m", a.trigger_distance_m, strict=False)
+    if a.method not in AVOIDANCE_METHODS:
+        raise ConfigError(f"avoidance.method: unknown {a.method!r} (choose from {', '.join(AVOIDANCE_METHODS)})")
+    for name in ("gamma_per_s", "range_s"):
+        _positive(f"avoidance.{name}", getattr(a, name))
+    _positive("avoidance.margin_m", a.margin_m, strict=False)
     if not cfg.uavs:
         raise ConfigError("uav: at least one [[uav]] (or a [generator]) is required")
     seen: set[int] = set()
@@ -511,9 +528,16 @@ def _validate(cfg: MissionConfig) -> None:
 
 
 def generate_uavs(gen: Generator, seed: int) -> tuple[Uav, ...]:
-    """Random starts (and targets) in a disc, as the paper's Sim 2; deterministic in ``seed``."""
-    if gen.kind != "random_disc":
-        raise ConfigError(f"generator.kind: unknown generator {gen.kind!r} (choose from random_disc)")
+    """Random starts (and targets), deterministic in ``seed``.
+
+    ``random_disc``: in a disc, as the paper's Sim 2. ``crossing``: starts spread round a circle
+    of ``radius_m`` (grown so that they are ``min_spacing_m`` apart), each target across the
+    circle from its start (within +-45 deg of the antipode, 60-100 % of the radius), targets
+    ``min_spacing_m`` apart and from every start, headings within +-30 deg of the target: every
+    straight path crosses the middle, the traffic the avoidance must handle.
+    """
+    if gen.kind not in GENERATORS:
+        raise ConfigError(f"generator.kind: unknown generator {gen.kind!r} (choose from {', '.join(GENERATORS)})")
     if gen.n < 1:
         raise ConfigError(f"generator.n: must be >= 1, got {gen.n}")
     if gen.targets not in ("random", "common"):
@@ -526,6 +550,8 @@ def generate_uavs(gen: Generator, seed: int) -> tuple[Uav, ...]:
             raise ConfigError(f"generator.{name}_min: must satisfy 0 < min <= max, got {lo}, {hi}")
     _positive("generator.radius_m", gen.radius_m)
     rng = np.random.default_rng(seed)
+    if gen.kind == "crossing":
+        return _crossing(gen, rng)
 
     def disc(k: int) -> np.ndarray:
         rad = gen.radius_m * np.sqrt(rng.uniform(0, 1, k))
@@ -540,6 +566,35 @@ def generate_uavs(gen: Generator, seed: int) -> tuple[Uav, ...]:
     return tuple(
         Uav(i + 1, *map(float, (start[i, 0], start[i, 1], theta[i], v[i], w[i], target[i, 0], target[i, 1])))
         for i in range(gen.n)
+    )
+
+
+def _crossing(gen: Generator, rng: np.random.Generator) -> tuple[Uav, ...]:
+    n, gap = gen.n, gen.min_spacing_m
+    step = 2 * np.pi / n
+    ring = gap / (2 * np.sin(0.4 * step) * 0.9) if n > 1 else 0.0  # n points gap apart, jittered
+    r_target = max(0.5 * gen.radius_m, ring)
+    radius = max(gen.radius_m, r_target + gap)
+    ang = step * np.arange(n) + rng.uniform(-0.1, 0.1, n) * step
+    start = radius * np.stack([np.cos(ang), np.sin(ang)], axis=1)
+    for _ in range(200):
+        turn = rng.uniform(-np.pi / 4, np.pi / 4)  # the whole pattern rotated: paths cross off-centre
+        a = ang + np.pi + turn + rng.uniform(-0.1, 0.1, n) * step
+        target = r_target * rng.uniform(0.9, 1.0, n)[:, None] * np.stack([np.cos(a), np.sin(a)], axis=1)
+        tt = np.hypot(target[:, None, 0] - target[None, :, 0], target[:, None, 1] - target[None, :, 1])
+        ts = np.hypot(target[:, None, 0] - start[None, :, 0], target[:, None, 1] - start[None, :, 1])
+        np.fill_diagonal(tt, np.inf)
+        if tt.min() >= gap and ts.min() >= gap:
+            break
+    else:
+        raise ConfigError(f"generator: no room for {n} targets {gap} m apart (radius {radius:.1f} m)")
+    aim = np.arctan2(target[:, 1] - start[:, 1], target[:, 0] - start[:, 0])
+    theta = aim + rng.uniform(-np.pi / 6, np.pi / 6, n)
+    v = rng.uniform(gen.speed_min_m_s, gen.speed_max_m_s, n)
+    w = rng.uniform(gen.yaw_rate_min_rad_s, gen.yaw_rate_max_rad_s, n)
+    return tuple(
+        Uav(i + 1, *map(float, (start[i, 0], start[i, 1], theta[i], v[i], w[i], target[i, 0], target[i, 1])))
+        for i in range(n)
     )
 
 
@@ -667,6 +722,12 @@ def law_config(cfg: MissionConfig) -> LawConfig:
         loiter_radius_rho=c.loiter_radius_rho,
         converge_window_s=c.converge_window_s,
     )
+
+
+def cbf_config(cfg: MissionConfig) -> CbfConfig:
+    """The avoidance filter's tuning from ``[avoidance]``: one place, sim and fly alike."""
+    a = cfg.avoidance
+    return CbfConfig(gamma_per_s=a.gamma_per_s, margin_m=a.margin_m, range_s=a.range_s)
 
 
 def velocity_ident_config(cfg: MissionConfig) -> VelocityIdentConfig:

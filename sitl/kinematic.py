@@ -24,11 +24,11 @@ from pathlib import Path
 
 import numpy as np
 
-from companion.config import MissionConfig, ident_config, law_config, velocity_ident_config
-from companion.core import avoidance, consensus, ident, velocity_ident
+from companion.config import MissionConfig, cbf_config, ident_config, law_config, velocity_ident_config
+from companion.core import avoidance, cbf, consensus, ident, velocity_ident
 from companion.core.dubins import heading_to_target, path_length
 from companion.core.law import LawState, Obs, receding_cause, step
-from companion.core.metrics import lower_bound, spread
+from companion.core.metrics import close_pairs, lower_bound, spread
 from companion.core.setpoint import body_to_world, body_velocity
 from sitl.plant import Plant, plant_params
 
@@ -146,6 +146,9 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
     radius = cfg.mission.arrival_radius_m
     noise = cfg.plant
     av = cfg.avoidance
+    ccfg = cbf_config(cfg)
+    cbf_reach = 2.0 * av.disk_radius_m + ccfg.margin_m + 2.0 * float(np.max(v_cmd)) * ccfg.range_s
+    sep_stats = Separation(2.0 * av.disk_radius_m)
     box = cfg.arena_box()
     every = max(1, int(round(1.0 / (cfg.control.rate_hz * dt)))) if cfg.control.rate_hz > 0 else 1
 
@@ -161,12 +164,11 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
     fly_throughs = 0
     t_first = None
     d_first = None
-    min_sep = np.inf
     steps_total = int(math.ceil(cfg.sim.t_max_s / dt))
     hist = History() if record else None
     rec_every = max(1, steps_total // max_samples)
     robot_steps = 0
-    track_sep = 1 < n <= 100  # O(N^2) per step: only for teams that share airspace
+    sep_every = 1 if n <= 1000 else every  # separation every step (each control tick for huge teams)
     k = 0
     for k in range(steps_total):
         now = k * dt
@@ -182,9 +184,11 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
                 istate = ident.update(istate, thm, w_cmd, icfg)
             obs = Obs(xm, ym, thm, xt, yt, v_cmd, wbar, now, istate.lag_s, istate.dead_s)
             omega, value, new_state, cnt = step(obs, net.neighbour_max(n, now), state, lcfg)
-            if av.enabled:
+            if av.enabled and av.method == "paper":
                 trig = avoidance.triggered(xm, ym, thm, v_cmd, rho, av.disk_radius_m, av.trigger_distance_m, active)
                 omega = np.where(trig, wbar, omega)
+            elif av.enabled:
+                omega = _safe_rate(omega, xm, ym, thm, plant, v_cmd, wbar, active, av.disk_radius_m, ccfg, cbf_reach)
             # Arrived UAVs keep their memory and their last broadcast, and stop commanding.
             state = _merge(state, new_state, active)
             receding = active & (np.broadcast_to(state.receding_s, (n,)) > 0)
@@ -229,13 +233,8 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
             for i in np.nonzero(arrive)[0]:
                 reason[i] = "arrived"
             active &= ~arrive
-        if track_sep:
-            moving = active
-            if moving.sum() >= 2:
-                px, py = x[moving], y[moving]
-                sep = np.hypot(px[:, None] - px[None, :], py[:, None] - py[None, :])
-                np.fill_diagonal(sep, np.inf)
-                min_sep = min(min_sep, float(sep.min()))
+        if n > 1 and k % sep_every == 0:
+            sep_stats.update(t, x, y)
         if record and k % rec_every == 0:
             th = plant.course_rad()
             r_true, phi_true = heading_to_target(x, y, th, xt, yt)
@@ -293,9 +292,95 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
             for i, a in enumerate(u)
         ],
     }
-    if track_sep:
-        summary["min_separation_m"] = None if math.isinf(min_sep) else min_sep
+    summary.update(sep_stats.summary())
+    if av.enabled and sep_stats.pairs:
+        summary["ok"] = False
+        if not summary["cause"] or summary["cause"] == "ok":
+            summary["cause"] = f"{len(sep_stats.pairs)} pairs closer than 2 r_c = {sep_stats.safe_m:g} m"
     return SimResult(summary, hist, k + 1, robot_steps)
+
+
+FULL_PAIRS_N = 200  # up to this many UAVs the distance matrix is cheaper than sort and sweep
+
+
+@dataclass
+class Separation:
+    """How close the UAVs came: the minimum over the flight and every pair whose disks touched."""
+
+    safe_m: float  # 2 r_c
+    min_m: float = math.inf
+    pairs: dict = field(default_factory=dict)  # (id_i, id_j) -> (closest distance, t, x_i, y_i, x_j, y_j)
+
+    def update(self, t: float, x: np.ndarray, y: np.ndarray, ids: np.ndarray | None = None) -> None:
+        n = len(x)
+        if n <= FULL_PAIRS_N:
+            d = np.hypot(x[:, None] - x[None, :], y[:, None] - y[None, :])
+            iu, ju = np.triu_indices(n, 1)
+            dd = d[iu, ju]
+            close = dd < self.safe_m
+            i, j, dist = iu[close], ju[close], dd[close]
+            self.min_m = min(self.min_m, float(dd.min()))
+        else:
+            i, j, dist = close_pairs(x, y, self.safe_m)
+            if dist.size:
+                self.min_m = min(self.min_m, float(dist.min()))
+            else:  # nobody within 2 r_c: the minimum is further, look wider once in a while
+                _, _, far = close_pairs(x, y, 4.0 * self.safe_m)
+                if far.size:
+                    self.min_m = min(self.min_m, float(far.min()))
+        for a, b, dab in zip(i.tolist(), j.tolist(), dist.tolist(), strict=True):
+            key = (a, b)
+            if key not in self.pairs or dab < self.pairs[key][0]:
+                self.pairs[key] = (dab, t, float(x[a]), float(y[a]), float(x[b]), float(y[b]))
+
+    def summary(self) -> dict:
+        return {
+            "min_separation_m": None if math.isinf(self.min_m) else self.min_m,
+            "pairs_closer_than_2rc": len(self.pairs),
+            "close_pairs": [
+                {"i": a, "j": b, "d_m": v[0], "t_s": v[1], "xy_i": v[2:4], "xy_j": v[4:6]}
+                for (a, b), v in sorted(self.pairs.items(), key=lambda kv: kv[1][0])[:50]
+            ],
+        }
+
+
+def _safe_rate(
+    omega: np.ndarray,
+    xm: np.ndarray,
+    ym: np.ndarray,
+    thm: np.ndarray,
+    plant: Plant,
+    v_cmd: np.ndarray,
+    wbar: np.ndarray,
+    active: np.ndarray,
+    disk_m: float,
+    ccfg: cbf.CbfConfig,
+    reach_m: float,
+) -> np.ndarray:
+    """The law's rates through the barrier filter, every UAV seeing the others within reach."""
+    i, j, _ = close_pairs(xm, ym, reach_m)
+    if i.size == 0:
+        return omega
+    idx, valid = cbf.slots(len(xm), i, j)
+    vx, vy = plant.v1, plant.v2
+    safe, _, _ = cbf.filter_rate(
+        omega,
+        xm,
+        ym,
+        thm,
+        v_cmd,
+        wbar,
+        xm[idx],
+        ym[idx],
+        vx[idx],
+        vy[idx],
+        valid,
+        active[idx],
+        np.zeros(idx.shape),
+        disk_m,
+        ccfg,
+    )
+    return np.where(active, safe, omega)
 
 
 def failure_cause(reasons: list[str], spread_s: float | None, tolerance_s: float, ids: list[int]) -> str:

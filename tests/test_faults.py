@@ -147,6 +147,7 @@ def test_two_way_clock_offset_separates_latency_from_offset() -> None:
     )
     msg, _ = protocol.decode_peer(data, "companion/v1/m/peer/2")
     assert msg.ages == {1: -0.05}
+    time.sleep(0.11)  # of repeated ready messages one per 0.1 s is verified (READY_CHECK_S)
     one._on_peer("companion/v1/m/peer/2", data)
     off = one.clock_offsets(0.05)
     assert abs(off[2] - 0.08) < 5e-3 and abs(age_12 - 0.11) < 5e-3  # offset 80 ms, latency cancelled

@@ -69,3 +69,29 @@ def lower_bound(r_m: np.ndarray, phi_rad: np.ndarray, speed_m_s: np.ndarray, rho
             break
         t = float(np.max(hi_t[holding]))
     return float(np.max(t0)), t
+
+
+def close_pairs(x_m: np.ndarray, y_m: np.ndarray, within_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every pair (i < j) closer than ``within_m``, with its distance: sort and sweep on x.
+
+    O(N log N + pairs within ``within_m`` in x): 10,000 spread-out UAVs cost a few milliseconds,
+    where the full distance matrix would take 800 MB.
+    """
+    x, y = np.asarray(x_m, float), np.asarray(y_m, float)
+    order = np.argsort(x, kind="stable")
+    xs, ys = x[order], y[order]
+    ii, jj, dd = [], [], []
+    for k in range(1, len(xs)):
+        dx = xs[k:] - xs[:-k]
+        cand = np.nonzero(dx < within_m)[0]
+        if cand.size == 0:
+            break
+        d = np.hypot(dx[cand], ys[cand + k] - ys[cand])
+        near = d < within_m
+        a, b = order[cand[near]], order[cand[near] + k]
+        ii.append(np.minimum(a, b))
+        jj.append(np.maximum(a, b))
+        dd.append(d[near])
+    if not ii:
+        return np.zeros(0, int), np.zeros(0, int), np.zeros(0)
+    return np.concatenate(ii), np.concatenate(jj), np.concatenate(dd)

@@ -24,6 +24,7 @@ import logging
 import math
 import random
 import secrets
+import time
 from collections import Counter
 from dataclasses import dataclass, field
 
@@ -33,6 +34,7 @@ from companion.io.zenoh_link import ZenohSettings, open_session, subscribe_to_lo
 
 log = logging.getLogger("companion.peers")
 
+READY_CHECK_S = 0.1  # of a member's repeated ready messages, one per this is verified (start-up CPU)
 ALIVE_CONFIRM_S = 0.1  # a lost liveliness token withdraws a member whose messages stopped this long
 
 
@@ -74,6 +76,7 @@ class PeerLink:
         self.boots[self.uav_id] = self.boot
         self.run = ""  # agreed at the start (agree_run)
         self.loop: asyncio.AbstractEventLoop | None = None
+        self.verified_m: dict[int, float] = {}  # uav id -> last good signature (monotonic s), Zenoh's thread
 
     async def open(self) -> None:
         loop = asyncio.get_running_loop()
@@ -150,19 +153,29 @@ class PeerLink:
         """
         try:
             sender = protocol.id_from_key(key)
-            msg, sealed = protocol.decode_peer(data, key)
         except protocol.ProtocolError as exc:
             return exc.reason
         if sender == self.uav_id:
             return None
         if sender not in self.team_set:
             return "not_in_team"
+        if self.run and sender not in self.table.neighbours:
+            return None  # in flight a non-neighbour changes nothing here: not even parsed
+        try:
+            msg, sealed = protocol.decode_peer(data, key)
+        except protocol.ProtocolError as exc:
+            return exc.reason
         if msg.state == "fly" and sender not in self.table.neighbours:
             return None
+        now_m = time.monotonic()
+        repeat = msg.state == "ready" and msg.boot == self.boots.get(sender)
+        if repeat and now_m - self.verified_m.get(sender, -math.inf) < READY_CHECK_S:
+            return None  # a repeated ready: one every READY_CHECK_S is verified, the rest say nothing new
         try:
             auth.check(self.creds, sealed, auth.uav_principal(sender))
         except protocol.ProtocolError as exc:
             return exc.reason
+        self.verified_m[sender] = now_m
         return msg
 
     def _run_reason(self, msg: protocol.PeerValue, now: float) -> str | None:

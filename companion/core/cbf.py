@@ -1,0 +1,224 @@
+"""Collision avoidance as a safety filter on the yaw rate: a collision-cone control barrier function.
+
+Each UAV is a constant-speed, turn-rate-limited car (speed v, |omega| <= wbar). For a pair with
+relative position p = p_j - p_i, relative velocity u = v_j - v_i and a safety distance r (two
+disk radii, 2 r_c, plus a margin), the barrier is the squared miss distance over a horizon tau:
+
+    t* = clip(-<p, u> / |u|^2, 0, tau),   m = p + u t*,   h = |m|^2 - r^2
+
+h >= 0 says the pair, flying straight, will not come closer than r within tau seconds: the
+collision cone of Chakravarthy & Ghose (1998) truncated at tau, as the velocity obstacles of
+ORCA are (van den Berg et al. 2011), used as a control barrier function in the manner of Tayal
+et al. ("Control barrier functions in dynamic UAVs for kinematic obstacle avoidance: a collision
+cone approach", ACC 2024). Untruncated, the cone forbids pointing at anybody at any distance:
+an early UAV could not turn into its holding circle beside a hovering one and flew off. h has
+relative degree one in the turn rates: with a_i = omega_i v_i n_i (n_i the left normal of UAV
+i's heading),
+
+    dh/dt = 2 <m, u> + 2 t* <m, a_j - a_i>
+
+and the barrier condition dh/dt >= -gamma h is linear in omega_i. Each UAV enforces its share
+``alpha`` of it, assuming its neighbour enforces the rest:
+
+    -2 t* v_i <m, n_i> omega_i >= -alpha (2 <m, u> + gamma h)
+
+and the filtered rate is the one closest to the law's among those that satisfy every
+constraint and the rate limit: a one-dimensional QP solved exactly (an interval).
+
+Right of way, deterministic, so that symmetric encounters do not deadlock:
+- head-on and crossing: each takes the whole constraint (ORCA's reciprocal halves fail as soon
+  as the neighbour is held by a third UAV: measured, the crossing missions came 2x closer), and
+  where the constraint gives no direction (exactly head-on, the gradient vanishes) both turn
+  right (clockwise), as ships do (COLREG rule 14);
+- overtaking (the other is ahead within +-67.5 deg of our heading and we are behind it): the
+  overtaker gives way with the whole share, the overtaken stands on (rule 13);
+- a neighbour that does not take part (arrived, hovering, stopped, withdrawn, or known only by a
+  stale prediction) takes no share: we take it all, with the margin widened by its age.
+
+Limits: a constant-speed vehicle cannot stop, and the rate limit bounds what it can do; where
+the constraints cannot all be met (``infeasible``) the UAV turns at full rate in the direction
+that violates them least (right on a tie). From far enough apart (the distance two UAVs need to
+turn clear, ``clear_distance``) a pair always can; packed tighter, no filter can promise it.
+
+Pure and vectorised: one UAV with a few neighbours on the companion, N UAVs with K neighbour
+slots each in the simulator, the same function.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+OVERTAKE_COS = math.cos(math.radians(67.5))  # COLREG's overtaking sector: 22.5 deg abaft the beam
+TIE_TOL = 0.05  # |gradient| below this fraction of |q| v: no direction of its own, turn right
+CROSSING_SHARE = 1.0  # each of a crossing pair takes the whole constraint (see the module docstring)
+
+
+@dataclass(frozen=True)
+class CbfConfig:
+    """Tuning of the filter (all in SI units; defaults for quadrotors at 0.5-2 m/s)."""
+
+    gamma_per_s: float = 1.0  # how fast h [m^2] may fall towards 0, per second (larger: later, harder swerves)
+    margin_m: float = 0.1  # added to 2 r_c: the sampled loop and the response lag eat into it
+    stale_after_s: float = 0.5  # a neighbour's state older than this is a prediction: it takes no share
+    stale_growth_m_s: float = 1.0  # and the margin grows by (age - stale_after_s) x this
+    range_s: float = 2.0  # tau: the horizon of the miss distance (pairs that could meet within it)
+
+
+def clear_distance(rho_m: np.ndarray, safety_m: float) -> np.ndarray:
+    """Pairwise distance from which two UAVs can always turn clear of each other (metres).
+
+    Each turning at full rate stays within sqrt(2 rho r + r^2) of its straight-line track over
+    the manoeuvre (the paper's bound); the pair needs the sum.
+    """
+    need = np.sqrt(2.0 * np.asarray(rho_m) * safety_m + safety_m**2)
+    return need[:, None] + need[None, :]
+
+
+def shares(
+    px: np.ndarray,
+    py: np.ndarray,
+    heading_i: np.ndarray,
+    heading_j: np.ndarray,
+    cooperative: np.ndarray,
+) -> np.ndarray:
+    """This UAV's share of each pair's constraint: 1 (the whole), 0 when it is being overtaken.
+
+    ``px, py`` = p_j - p_i (N, K); headings of i (N, 1) and j (N, K); ``cooperative`` (N, K): the
+    neighbour runs the same filter now. An overtaken UAV (the other behind it, overtaking) gets 0.
+    """
+    d = np.hypot(px, py) + 1e-12
+    ci, si = np.cos(heading_i), np.sin(heading_i)
+    cj, sj = np.cos(heading_j), np.sin(heading_j)
+    ahead_of_i = (px * ci + py * si) / d > OVERTAKE_COS  # j is in front of i
+    i_behind_j = (px * cj + py * sj) / d > OVERTAKE_COS  # i is behind j (p points from i to j)
+    same_way = ci * cj + si * sj > OVERTAKE_COS
+    overtaking = ahead_of_i & i_behind_j & same_way
+    overtaken = (~ahead_of_i) & (~i_behind_j) & same_way & ((px * cj + py * sj) < 0) & ((px * ci + py * si) < 0)
+    out = np.where(overtaking, 1.0, np.where(overtaken, 0.0, CROSSING_SHARE))
+    return np.where(cooperative, out, 1.0)
+
+
+def constraints(
+    x_m: np.ndarray,
+    y_m: np.ndarray,
+    theta_rad: np.ndarray,
+    speed_m_s: np.ndarray,
+    ox_m: np.ndarray,
+    oy_m: np.ndarray,
+    ovx_m_s: np.ndarray,
+    ovy_m_s: np.ndarray,
+    safety_m: np.ndarray,
+    share: np.ndarray,
+    valid: np.ndarray,
+    cfg: CbfConfig,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The barrier constraints a omega_i >= b for each UAV (N) and neighbour slot (K).
+
+    Returns ``a, b, h`` (N, K); a slot that does not constrain has a = 0, b = -inf.
+    """
+    x, y, th, v = (np.asarray(z, float)[:, None] for z in (x_m, y_m, theta_rad, speed_m_s))
+    vx, vy = v * np.cos(th), v * np.sin(th)
+    px, py = ox_m - x, oy_m - y
+    ux, uy = ovx_m_s - vx, ovy_m_s - vy
+    u2 = np.maximum(ux * ux + uy * uy, 1e-12)
+    tau = cfg.range_s
+    t_star = np.clip(-(px * ux + py * uy) / u2, 0.0, tau)  # closest approach, within the horizon
+    mx, my = px + ux * t_star, py + uy * t_star
+    h = mx * mx + my * my - safety_m * safety_m
+    # dh/dt = 2 <m, u> + 2 t* <m, a_j - a_i>, a_i = omega_i v_i n_i
+    nix, niy = -np.sin(th), np.cos(th)
+    a = -2.0 * t_star * (mx * nix + my * niy) * v
+    b = -share * (2.0 * (mx * ux + my * uy) + cfg.gamma_per_s * h)
+    # no direction of its own (exactly head-on or exactly overtaking): turn right
+    scale = 2.0 * t_star * safety_m * v
+    tie = np.abs(a) < TIE_TOL * scale
+    a = np.where(tie, -TIE_TOL * scale, a)
+    near = px * px + py * py <= (safety_m + np.sqrt(u2) * tau) ** 2
+    on = valid & near & (share > 0.0)
+    return np.where(on, a, 0.0), np.where(on, b, -np.inf), np.where(on, h, np.inf)
+
+
+def solve(omega_nom: np.ndarray, a: np.ndarray, b: np.ndarray, wbar: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The rate closest to ``omega_nom`` with a omega >= b for every slot and |omega| <= wbar.
+
+    Exact for this one-dimensional QP: the feasible set is an interval. Where it is empty, the
+    rate limit that violates the constraints least (right, -wbar, on a tie). Returns
+    ``(omega, infeasible)``.
+    """
+    wbar = np.asarray(wbar, float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = b / a
+    lo = np.max(np.where(a > 0, ratio, -np.inf), axis=1)
+    hi = np.min(np.where(a < 0, ratio, np.inf), axis=1)
+    flat_bad = np.any((a == 0) & (b > 0), axis=1)
+    lo, hi = np.maximum(lo, -wbar), np.minimum(hi, wbar)
+    ok = (lo <= hi) & ~flat_bad
+    clipped = np.clip(np.asarray(omega_nom, float), lo, hi)
+
+    def worst(w: np.ndarray) -> np.ndarray:
+        slack = np.where(np.isfinite(b), a * w[:, None] - b, np.inf)
+        return slack.min(axis=1)
+
+    left, right = worst(wbar), worst(-wbar)
+    fallback = np.where(left > right, wbar, -wbar)
+    return np.where(ok, clipped, fallback), ~ok
+
+
+def filter_rate(
+    omega_nom: np.ndarray,
+    x_m: np.ndarray,
+    y_m: np.ndarray,
+    theta_rad: np.ndarray,
+    speed_m_s: np.ndarray,
+    wbar_rad_s: np.ndarray,
+    ox_m: np.ndarray,
+    oy_m: np.ndarray,
+    ovx_m_s: np.ndarray,
+    ovy_m_s: np.ndarray,
+    valid: np.ndarray,
+    cooperative: np.ndarray,
+    age_s: np.ndarray,
+    disk_radius_m: float,
+    cfg: CbfConfig = CbfConfig(),
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The law's yaw rate, made safe. All neighbour arrays (N, K): positions and ENU velocities
+    predicted to now, ``valid`` slots, ``cooperative`` (runs this filter now), ``age_s`` of the
+    prediction. Returns ``(omega, active, infeasible)``: ``active`` where the filter changed it.
+    """
+    omega_nom = np.asarray(omega_nom, float)
+    th_i = np.asarray(theta_rad, float)[:, None]
+    heading_j = np.arctan2(ovy_m_s, ovx_m_s)
+    moving = np.hypot(ovx_m_s, ovy_m_s) > 0.05
+    coop = cooperative & moving & (age_s < cfg.stale_after_s)
+    share = shares(ox_m - np.asarray(x_m)[:, None], oy_m - np.asarray(y_m)[:, None], th_i, heading_j, coop)
+    safety = 2.0 * disk_radius_m + cfg.margin_m + cfg.stale_growth_m_s * np.maximum(age_s - cfg.stale_after_s, 0.0)
+    a, b, _ = constraints(x_m, y_m, theta_rad, speed_m_s, ox_m, oy_m, ovx_m_s, ovy_m_s, safety, share, valid, cfg)
+    omega, infeasible = solve(omega_nom, a, b, wbar_rad_s)
+    active = np.abs(omega - omega_nom) > 1e-9
+    return omega, active, infeasible
+
+
+def slots(n: int, i: np.ndarray, j: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Neighbour slots from undirected pairs: ``(idx, valid)``, (N, K), idx[a, k] the k-th neighbour of a.
+
+    The simulator finds the pairs within range (:func:`companion.core.metrics.close_pairs`) and
+    gathers every neighbour array with ``idx``; the companion builds its single row from its peers.
+    """
+    src = np.concatenate([i, j]).astype(int)
+    dst = np.concatenate([j, i]).astype(int)
+    if src.size == 0:
+        return np.zeros((n, 1), int), np.zeros((n, 1), bool)
+    order = np.argsort(src, kind="stable")
+    src, dst = src[order], dst[order]
+    counts = np.bincount(src, minlength=n)
+    start = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    rank = np.arange(src.size) - start[src]
+    k = int(counts.max())
+    idx = np.zeros((n, k), int)
+    valid = np.zeros((n, k), bool)
+    idx[src, rank] = dst
+    valid[src, rank] = True
+    return idx, valid

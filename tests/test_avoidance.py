@@ -1,0 +1,152 @@
+"""The barrier filter (companion.core.cbf): encounters flown closed loop, then whole crossing missions."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from companion.config import load, with_overrides
+from companion.core import cbf
+from companion.core.metrics import close_pairs
+
+R_C = 0.5  # disk radius: two UAVs are apart while more than 2 R_C = 1 m apart
+
+
+def fly(start, goal, v, wbar, t_s=25.0, dt=0.01, known=None, cfg: cbf.CbfConfig | None = None):
+    """Unicycles steering to their goals through the filter; ``known(k, x, y, vx, vy)`` may
+    replace what each sees of the others (x, y, vx, vy, age arrays, (N, N)). Returns the minimum
+    separation, the final positions and how far each got past its goal's x (for passing checks)."""
+    cfg = cfg or cbf.CbfConfig()
+    start = np.asarray(start, float)
+    x, y, th = start[:, 0].copy(), start[:, 1].copy(), start[:, 2].copy()
+    goal = np.asarray(goal, float)
+    n = len(x)
+    v, wbar = np.full(n, v, float) if np.isscalar(v) else np.asarray(v, float), np.full(n, wbar, float)
+    iu, ju = np.triu_indices(n, 1)
+    idx, valid = cbf.slots(n, iu, ju)
+    min_sep = math.inf
+    done = np.zeros(n, bool)
+    for k in range(int(t_s / dt)):
+        aim = np.arctan2(goal[:, 1] - y, goal[:, 0] - x)
+        err = (aim - th + math.pi) % (2 * math.pi) - math.pi
+        nominal = np.clip(3.0 * err, -wbar, wbar)
+        vx, vy = v * np.cos(th), v * np.sin(th)
+        ox, oy, ovx, ovy, age = x[idx], y[idx], vx[idx], vy[idx], np.zeros(idx.shape)
+        if known is not None:
+            ox, oy, ovx, ovy, age = known(k, x, y, vx, vy, idx)
+        omega, _, _ = cbf.filter_rate(
+            nominal, x, y, th, v, wbar, ox, oy, ovx, ovy, valid & ~done[idx], ~done[idx], age, R_C, cfg
+        )
+        omega = np.where(done, 0.0, omega)
+        th = th + omega * dt
+        step = np.where(done, 0.0, v * dt)
+        x, y = x + step * np.cos(th), y + step * np.sin(th)
+        done |= np.hypot(goal[:, 0] - x, goal[:, 1] - y) < 0.1
+        d = np.hypot(x[iu] - x[ju], y[iu] - y[ju])
+        min_sep = min(min_sep, float(d.min()))
+        if done.all():
+            break
+    return min_sep, done, np.stack([x, y], axis=1)
+
+
+def test_head_on_both_turn_right_and_pass() -> None:
+    sep, done, _ = fly([(-6, 0, 0), (6, 0, math.pi)], [(6, 0), (-6, 0)], 1.0, 1.5)
+    assert done.all() and sep >= 2 * R_C - 0.05, sep
+    # exactly head-on the barrier gives no direction: the tie rule must pick one (right, clockwise)
+    a, b, _ = cbf.constraints(
+        np.array([0.0]), np.array([0.0]), np.array([0.0]), np.array([1.0]),
+        np.array([[3.0]]), np.array([[0.0]]), np.array([[-1.0]]), np.array([[0.0]]),
+        np.array([[1.1]]), np.array([[0.5]]), np.array([[True]]), cbf.CbfConfig(),
+    )  # fmt: skip
+    assert a[0, 0] < 0 and b[0, 0] > 0  # omega <= b / a < 0: turn right
+
+
+def test_symmetric_four_way_crossing_does_not_deadlock() -> None:
+    starts = [(-6, 0, 0), (0, -6, math.pi / 2), (6, 0, math.pi), (0, 6, -math.pi / 2)]
+    goals = [(6, 0), (0, 6), (-6, 0), (0, -6)]
+    sep, done, _ = fly(starts, goals, 1.0, 1.5, t_s=40.0)
+    assert done.all() and sep >= 2 * R_C - 0.05, sep
+
+
+def test_eight_in_a_circle_to_the_antipodes() -> None:
+    ang = 2 * math.pi * np.arange(8) / 8
+    starts = [(7 * math.cos(a), 7 * math.sin(a), a + math.pi) for a in ang]
+    goals = [(-7 * math.cos(a), -7 * math.sin(a)) for a in ang]
+    sep, done, _ = fly(starts, goals, 1.0, 1.5, t_s=60.0)
+    assert done.all() and sep >= 2 * R_C - 0.05, sep
+
+
+def test_the_overtaker_gives_way_and_the_overtaken_stands_on() -> None:
+    # shares: 1 for the one behind, 0 for the one ahead (same way), 1 each when crossing
+    s = cbf.shares(
+        np.array([[2.0], [-2.0]]), np.array([[0.0], [0.0]]), np.array([[0.0], [0.0]]),
+        np.array([[0.0], [0.0]]), np.array([[True], [True]]),
+    )  # fmt: skip
+    assert s[:, 0].tolist() == [1.0, 0.0]
+    crossing = cbf.shares(
+        np.array([[2.0]]), np.array([[2.0]]), np.array([[0.0]]), np.array([[math.pi]]), np.array([[True]])
+    )
+    assert crossing[0, 0] == 1.0
+    sep, done, pos = fly([(-6, 0, 0), (-3, 0, 0)], [(8, 0), (4, 0)], [1.0, 0.4], 1.5, t_s=30.0)
+    assert done.all() and sep >= 2 * R_C - 0.05, sep
+
+
+def test_a_neighbour_known_only_by_a_stale_prediction_is_kept_clear_of() -> None:
+    """UAV 2's state stops arriving 2 s in; UAV 1 keeps clear of its last state carried forward
+    (constant velocity), with the margin widened by the age, and takes the whole share."""
+    frozen = {}
+
+    def known(k, x, y, vx, vy, idx):
+        t = k * 0.01
+        ox, oy, ovx, ovy = x[idx].copy(), y[idx].copy(), vx[idx].copy(), vy[idx].copy()
+        age = np.zeros(idx.shape)
+        if t >= 2.0:
+            if not frozen:
+                frozen.update(x=x[1], y=y[1], vx=vx[1], vy=vy[1], t=t)
+            dt = t - frozen["t"]
+            ox[0, 0], oy[0, 0] = frozen["x"] + frozen["vx"] * dt, frozen["y"] + frozen["vy"] * dt
+            ovx[0, 0], ovy[0, 0], age[0, 0] = frozen["vx"], frozen["vy"], dt
+        return ox, oy, ovx, ovy, age
+
+    sep, done, _ = fly([(-6, 0.3, 0), (6, -0.3, math.pi)], [(6, 0.3), (-6, -0.3)], 1.0, 1.5, known=known)
+    assert done[0] and sep >= 2 * R_C - 0.05, sep
+    # the widened margin: an old prediction is kept further away
+    args = [np.array([0.0]), np.array([0.0]), np.array([0.0]), np.array([1.0])]
+    nb = [np.array([[3.0]]), np.array([[0.5]]), np.array([[-1.0]]), np.array([[0.0]])]
+
+    def swerve(age: float) -> float:
+        w, active, _ = cbf.filter_rate(
+            np.array([0.0]), *args, np.array([1.5]), *nb, np.array([[True]]), np.array([[True]]),
+            np.array([[age]]), R_C,
+        )  # fmt: skip
+        return abs(float(w[0]))
+
+    assert swerve(2.0) > swerve(0.0) > 0.0
+
+
+def test_close_pairs_agrees_with_the_distance_matrix() -> None:
+    rng = np.random.default_rng(3)
+    x, y = rng.uniform(0, 30, 400), rng.uniform(0, 30, 400)
+    i, j, d = close_pairs(x, y, 1.5)
+    full = np.hypot(x[:, None] - x[None, :], y[:, None] - y[None, :])
+    iu, ju = np.nonzero(np.triu(full < 1.5, 1))
+    assert sorted(zip(i.tolist(), j.tolist(), strict=True)) == sorted(zip(iu.tolist(), ju.tolist(), strict=True))
+    assert np.allclose(np.sort(d), np.sort(full[iu, ju]))
+
+
+@pytest.mark.parametrize("name", ["crossing6"])
+def test_crossing_missions_keep_apart_and_arrive_together(name: str) -> None:
+    from pathlib import Path
+
+    from sitl.kinematic import run
+
+    root = Path(__file__).resolve().parents[1]
+    cfg = load(root / "mission_configs" / f"{name}.toml")
+    s = run(cfg, record=False).summary
+    assert s["arrived"] == cfg.n and s["pairs_closer_than_2rc"] == 0, s["close_pairs"][:3]
+    assert s["min_separation_m"] >= 2 * cfg.avoidance.disk_radius_m
+    assert s["spread_s"] <= 0.10 and s["ratio"] <= 1.5, (s["spread_s"], s["ratio"])
+    off = run(with_overrides(cfg, avoidance={"enabled": False}), record=False).summary
+    assert off["min_separation_m"] < s["min_separation_m"]  # the traffic is real: without it they come closer
