@@ -71,7 +71,8 @@ def subscribe_to_loop(
     """Subscribe; ``handler(key, payload)`` runs on the event loop thread.
 
     With ``prepare``, ``prepare(key, payload)`` runs first on Zenoh's thread (parsing, signature
-    checks: work kept off the control loop) and ``handler`` gets its result alone.
+    checks: work kept off the control loop) and ``handler`` gets its result alone; a result of
+    None (a message that changes nothing here) never wakes the event loop.
     """
 
     def on_sample(sample: zenoh.Sample) -> None:
@@ -79,8 +80,8 @@ def subscribe_to_loop(
         try:
             if prepare is None:
                 loop.call_soon_threadsafe(handler, k, data)
-            else:
-                loop.call_soon_threadsafe(handler, prepare(k, data))
+            elif (result := prepare(k, data)) is not None:  # None: nothing for the loop, do not wake it
+                loop.call_soon_threadsafe(handler, result)
         except RuntimeError:  # loop closed while Zenoh still delivers: nothing to hand to
             pass
 
