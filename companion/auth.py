@@ -31,17 +31,11 @@ from cryptography.hazmat.primitives.asymmetric.ed25519 import Ed25519PrivateKey,
 
 from companion.protocol import ProtocolError
 
-AUTH_MODES = ("ed25519", "none")
 MOCAP = "mocap"  # the motion-capture publisher's principal
 
 
 def uav_principal(uav_id: int) -> str:
     return f"uav{uav_id}"
-
-
-def principal_of(kind: str, uav_id: int) -> str:
-    """The principal that may put on key ``<kind>/<uav_id>``."""
-    return MOCAP if kind == "mocap" else uav_principal(uav_id)
 
 
 def fingerprint(public: dict[str, bytes]) -> str:

@@ -18,7 +18,6 @@ from typing import Any
 
 import numpy as np
 
-from companion.auth import AUTH_MODES
 from companion.core.cbf import CbfConfig
 from companion.core.ident import IdentConfig
 from companion.core.law import LawConfig
@@ -236,6 +235,7 @@ class Generator:
 
 GENERATORS = ("random_disc", "crossing")
 AVOIDANCE_METHODS = ("cbf", "paper")
+AUTH_MODES = ("ed25519", "none")  # comms.auth: see companion.auth
 
 
 @dataclass(frozen=True)

@@ -324,7 +324,7 @@ class Separation:
             i, j, dist = close_pairs(x, y, self.safe_m)
             if dist.size:
                 self.min_m = min(self.min_m, float(dist.min()))
-            else:  # nobody within 2 r_c: the minimum is further, look wider once in a while
+            else:  # nobody within 2 r_c: the minimum is further, look within 4 r_c
                 _, _, far = close_pairs(x, y, 4.0 * self.safe_m)
                 if far.size:
                     self.min_m = min(self.min_m, float(far.min()))

@@ -146,7 +146,7 @@ def test_two_live_processes_for_one_uav_stop_the_start_and_a_restart_replaces(te
     assert any("two companions speak for UAV 2" in e for _, e in one.events)
     three = link(cfg, 1, creds[1])
     three._on_peer(*said(cfg, creds[2], 2, 1, now, state="ready", boot="a"))
-    three.boot_heard_s[2] = now - 5.0  # the first process went quiet: a restart
+    three.heard_s[2] = now - 5.0  # the first process went quiet: a restart
     three._on_peer(*said(cfg, creds[2], 2, 1, now, state="ready", boot="b"))
     assert not three.conflicts and three.boots[2] == "b"
 
@@ -242,7 +242,9 @@ def test_fly_refuses_to_start_without_its_key(tmp_path) -> None:
 
 # ---- SITL: the whole team, with an outsider, and with a second team on the same endpoints ----------
 
-SITL_SETS = ["vehicle.yaw_rate_lag_s=0.2", "vehicle.velocity_lag_s=0.2", "mission.arrival_radius_m=0.05"]
+# The companion is told nothing of the vehicle: the fake flies its default plant (0.2 s lags), the
+# companion identifies it, as it would a real one.
+SITL_SETS = ["mission.arrival_radius_m=0.05"]
 
 
 def _set1(tmp: Path, name: str) -> Path:

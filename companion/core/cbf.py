@@ -37,8 +37,8 @@ Right of way, deterministic, so that symmetric encounters do not deadlock:
 
 Limits: a constant-speed vehicle cannot stop, and the rate limit bounds what it can do; where
 the constraints cannot all be met (``infeasible``) the UAV turns at full rate in the direction
-that violates them least (right on a tie). From far enough apart (the distance two UAVs need to
-turn clear, ``clear_distance``) a pair always can; packed tighter, no filter can promise it.
+that violates them least (right on a tie). From far enough apart (each needs about
+sqrt(2 rho r + r^2) to turn clear) a pair always can; packed tighter, no filter can promise it.
 
 Pure and vectorised: one UAV with a few neighbours on the companion, N UAVs with K neighbour
 slots each in the simulator, the same function.
@@ -65,16 +65,6 @@ class CbfConfig:
     stale_after_s: float = 0.5  # a neighbour's state older than this is a prediction: it takes no share
     stale_growth_m_s: float = 1.0  # and the margin grows by (age - stale_after_s) x this
     range_s: float = 2.0  # tau: the horizon of the miss distance (pairs that could meet within it)
-
-
-def clear_distance(rho_m: np.ndarray, safety_m: float) -> np.ndarray:
-    """Pairwise distance from which two UAVs can always turn clear of each other (metres).
-
-    Each turning at full rate stays within sqrt(2 rho r + r^2) of its straight-line track over
-    the manoeuvre (the paper's bound); the pair needs the sum.
-    """
-    need = np.sqrt(2.0 * np.asarray(rho_m) * safety_m + safety_m**2)
-    return need[:, None] + need[None, :]
 
 
 def shares(

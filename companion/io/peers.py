@@ -60,7 +60,6 @@ class PeerLink:
     shimmed: Counter = field(default_factory=Counter)
     creds: auth.Credentials = auth.NONE  # the team's keys and ours (companion.auth)
     boots: dict[int, str] = field(default_factory=dict)  # uav id -> the boot id it announced ready with
-    boot_heard_s: dict[int, float] = field(default_factory=dict)  # uav id -> last message of that boot
     heard_s: dict[int, float] = field(default_factory=dict)  # uav id -> last authenticated message [epoch s]
     conflicts: dict[int, set[str]] = field(default_factory=dict)  # two live processes claim one UAV
 
@@ -187,14 +186,12 @@ class PeerLink:
         if pinned is None:
             if msg.state == "ready":
                 self.boots[sender] = msg.boot
-            self.boot_heard_s[sender] = now
             return None
         if msg.boot == pinned:
-            self.boot_heard_s[sender] = now
             return None
-        if msg.state == "ready" and not self.run and now - self.boot_heard_s.get(sender, now) > self.timeout_s:
+        if msg.state == "ready" and not self.run and now - self.heard_s.get(sender, now) > self.timeout_s:
             # The pinned process went quiet before the start: a restart. The new one replaces it.
-            self.boots[sender], self.boot_heard_s[sender] = msg.boot, now
+            self.boots[sender] = msg.boot
             self.ready.pop(sender, None)
             self.events.append((now, f"peer {sender} restarted before the start (boot {msg.boot})"))
             return None
