@@ -29,6 +29,7 @@ from companion.core.metrics import crossing_time, lower_bound, spread
 from companion.io.flightlog import outcome, rejected
 from companion.io.keys import make_team
 from companion.io.plots import plot_flight_logs, read_flight_log
+from sitl.fake_px4 import FakeConfig
 from sitl.progress import ProgressView, read_progress
 
 CONTROL_PORT_BASE = 14620  # fake instance i takes fault commands on UDP 127.0.0.1:14620+i
@@ -64,8 +65,8 @@ class Plan:
     may_leave: frozenset[int] = frozenset()  # indices whose companion may end without arriving
 
 
-MAVLINK_PORT_BASE = 14540  # companion i listens on udp 14540+i (MAVSDK's default), as for PX4 SITL
-FAKE_PORT_BASE = 14580  # fake instance i sends from udp 14580+i
+MAVLINK_PORT_BASE = FakeConfig.port_base  # companion i listens on udp 14540+i, as for PX4 SITL
+FAKE_PORT_BASE = FakeConfig.local_base  # fake instance i sends from udp 14580+i
 
 
 def control_port(index: int, offset: int = 0) -> int:
