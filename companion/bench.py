@@ -69,6 +69,33 @@ def bench_step() -> None:
         )
 
 
+def bench_ident() -> None:
+    """Per-tick cost of the two in-flight identifications for one UAV, in a turn (excited)."""
+    from companion.core import ident, velocity_ident
+
+    icfg, vcfg = ident.IdentConfig(), velocity_ident.VelocityIdentConfig()
+    istate, vstate = ident.IdentState.initial(1, icfg), velocity_ident.VelocityIdentState.initial(1, vcfg)
+    ti, tv, course, w_act = [], [], 0.0, 0.0
+    for k in range(2000):
+        w = 0.8 * math.sin(0.03 * k)
+        w_act += (w - w_act) * 0.1
+        course += w_act * 0.02
+        t0 = time.perf_counter()
+        istate = ident.update(istate, [course], [w], icfg)
+        t1 = time.perf_counter()
+        vstate = velocity_ident.update(
+            vstate, [[math.cos(course), math.sin(course)]], [[math.cos(course + 0.1), math.sin(course + 0.1)]], vcfg
+        )
+        t2 = time.perf_counter()
+        if k >= 100:
+            ti.append(t1 - t0)
+            tv.append(t2 - t1)
+    print(
+        f"identification per tick: course {np.median(ti) * 1e6:6.1f} us, velocity loop {np.median(tv) * 1e6:6.1f} us"
+        " (median; both run every tick in flight)"
+    )
+
+
 def bench_sim(quick: bool) -> None:
     from sitl.kinematic import run
 
@@ -116,5 +143,6 @@ def bench_auth() -> None:
 def run_all(quick: bool = False) -> None:
     bench_length(quick)
     bench_step()
+    bench_ident()
     bench_auth()
     bench_sim(quick)

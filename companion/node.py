@@ -90,6 +90,19 @@ class NodeOptions:
     keys_dir: str | None = None  # the team's key directory (companion keys); else comms.keys_dir
 
 
+async def _next_tick(next_tick_m: float, period_s: float) -> float:
+    """Sleep until the next tick; after a stall, re-phase rather than burst.
+
+    Catching up on missed ticks sent setpoints 1 ms apart (nothing flies them) and fed the
+    identifiers periods of a twentieth of the one they model. The next tick is never less than
+    half a period away.
+    """
+    now = time.monotonic()
+    next_tick_m = max(next_tick_m + period_s, now + 0.5 * period_s)
+    await asyncio.sleep(next_tick_m - now)
+    return next_tick_m
+
+
 class Watchdog(threading.Thread):
     """Independent of the event loop: Hold if the loop stops producing setpoints."""
 
@@ -268,10 +281,11 @@ class Node:
             await asyncio.sleep(0.2)
         else:
             raise Abort("preflight: not armable / no local position after 20 s", hold=False)
-        rate_hz = 2.0 * self.o.cfg.control.rate_hz  # fresh telemetry at every tick, not every other
+        # A fresh position at every tick, not every other. The attitude is polled at the tick
+        # (companion.io.autopilot): PX4's own rates for it (ATTITUDE, ATTITUDE_QUATERNION) do.
+        rate_hz = 2.0 * self.o.cfg.control.rate_hz
         try:
             await self.ap.telemetry.set_rate_position_velocity_ned(rate_hz)
-            await self.ap.telemetry.set_rate_attitude_euler(rate_hz)
         except Exception as exc:  # noqa: BLE001 - the default rates still fly, with older poses
             self.event(f"warning: cannot raise the telemetry rate to {rate_hz:.0f} Hz ({exc})")
         try:
@@ -401,8 +415,7 @@ class Node:
                 await self.ap.send_setpoint(0.0, 0.0, 0.0)
                 self.last_setpoint_m = time.monotonic()
                 self.peers.publish(float(value), cfg.control.law, "fly")
-                next_tick += period
-                await asyncio.sleep(max(0.0, next_tick - time.monotonic()))
+                next_tick = await _next_tick(next_tick, period)
                 continue
             if held_since is not None:
                 self.event(f"pose back after {tick_m - held_since:.2f} s: resuming")
@@ -416,11 +429,15 @@ class Node:
             course = pose.course_rad(0.5 * u.speed_m_s)
             fresh = pose.received_s != last_pose_s  # a new sample, not the one an earlier tick had
             last_pose_s = pose.received_s
+            # The identifiers step one period per tick: a tick far off the period (a stall) is
+            # stepped through as whole periods and not scored (its course change spans them all).
+            ratio = 1.0 if last_tick is None else (tick_m - last_tick) / period
+            periods, on_time = max(1, round(ratio)), abs(ratio - 1.0) <= 0.25
             if cfg.control.identify:
                 # The course model holds at speed only: accelerating from hover, the course is the
                 # yaw, then the velocity's direction (one early fit read 0.83 s for a 0.2 s loop).
                 at_speed = math.hypot(pose.vx_m_s, pose.vy_m_s) >= 0.8 * u.speed_m_s
-                istate = ident.update(istate, [course], [omega_prev], icfg, fresh and at_speed)
+                istate = ident.update(istate, [course], [omega_prev], icfg, fresh and at_speed and on_time, periods)
             obs = self._obs(x_now, y_now, course, now, float(istate.lag_s[0]), float(istate.dead_s[0]))
             obs.fresh = fresh
             while self.peers.events:  # peer joins, leaves, withdrawals: into the log
@@ -441,7 +458,9 @@ class Node:
             forward, left = body_velocity(u.speed_m_s, w_nose, float(vstate.lag_s[0]))
             if cfg.control.identify:
                 sp = body_to_world(forward, left, pose.theta_rad + 0.5 * period * w_nose)  # turned with the nose
-                vstate = velocity_ident.update(vstate, [[pose.vx_m_s, pose.vy_m_s]], [sp], vcfg, fresh)
+                vstate = velocity_ident.update(
+                    vstate, [[pose.vx_m_s, pose.vy_m_s]], [sp], vcfg, fresh and on_time, periods
+                )
             await self.ap.send_setpoint(forward, down, float(omega), left)
             sent_m = time.monotonic()
             self.last_setpoint_m = sent_m
@@ -483,8 +502,7 @@ class Node:
             if r_now <= radius and not inside:  # early: the law flies through and comes back
                 self.event(f"fly-through: within {r_now:.3f} m but not due yet")
             inside = r_now <= radius
-            next_tick += period
-            await asyncio.sleep(max(0.0, next_tick - time.monotonic()))
+            next_tick = await _next_tick(next_tick, period)
 
     def _obs(
         self, x_m: float, y_m: float, theta_rad: float, now_s: float, lag_s: float | None = None, dead_s: float = 0.0

@@ -251,7 +251,9 @@ def catalogue(cfg: MissionConfig) -> dict[str, Fault]:
             "hostile_peer",
             "a non-member Zenoh session forges well-formed raises and withdrawals (unsigned, signed with a"
             " guessed key, for another key table, as schema 1), tampers with and re-addresses genuine messages,"
-            " replays them, and sends mis-sent, foreign, oversized and garbage ones",
+            " replays them, and sends mis-sent, oversized and garbage ones (in flight each companion"
+            " hears its neighbours' keys only: what it says on a foreign or malformed key is not even"
+            " routed to it; tests/test_core.py has those rejections)",
             Plan(actions=(Action(1.0, "call", call=lambda: hostile_peer(cfg)),)),
             max_ratio=1.10,
             min_rejected=(
@@ -260,10 +262,8 @@ def catalogue(cfg: MissionConfig) -> dict[str, Fault]:
                 "peer.other_run",
                 "peer.schema_v1",
                 "peer.sender_mismatch",
-                "peer.not_in_team",
                 "peer.oversized",
                 "peer.garbage",
-                "peer.bad_key",
                 "peer.replayed_or_reordered",
                 "peer.stale",
             ),

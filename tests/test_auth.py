@@ -107,6 +107,27 @@ def test_only_the_member_a_key_names_is_heard(team) -> None:
     assert dict(one.rejected) == before and 3 not in one.table.entries
 
 
+def test_a_member_that_missed_a_ready_still_joins_once_the_others_agreed(team) -> None:
+    """Ready messages are said every 0.1 s and may be lost: the first of UAV 5's that UAV 1 hears
+    may already carry the run UAV 5 agreed. It still counts as UAV 5's ready (before UAV 1 has
+    agreed), so UAV 1 agrees the same run; after that, only the agreed run is heard."""
+    cfg, d, creds = team
+    five = link(cfg, 5, creds[5])
+    one = link(cfg, 1, creds[1])
+    now = time.time()
+    boots = {u: f"boot{u}" for u in (2, 3, 4)} | {1: one.boot, 5: five.boot}
+    for u in (1, 2, 3, 4):
+        five._on_peer(*said(cfg, creds[u], u, 1, now, state="ready", boot=boots[u]))
+    run = five.agree_run(now + 3.0)
+    for u in (2, 3, 4):
+        one._on_peer(*said(cfg, creds[u], u, 1, now, state="ready", boot=boots[u]))
+    one._on_peer(*said(cfg, creds[5], 5, 7, now, state="ready", run=run, boot=five.boot))
+    assert set(one.ready) == {2, 3, 4, 5} and not one.rejected, one.rejected
+    assert one.agree_run(now + 3.0) == run
+    one._on_peer(*said(cfg, creds[5], 5, 8, now + 4, run="0123456789abcdef", boot=five.boot))
+    assert one.rejected["other_run"] == 1
+
+
 def _unsigned(creds) -> auth.Credentials:
     """Mode "none" with the team's fingerprint: well-formed, unsigned."""
     return auth.Credentials("none", "uav2", creds[1].team, None)

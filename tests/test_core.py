@@ -120,6 +120,10 @@ def test_peer_link_logs_a_silent_neighbour_once_and_bounds_values() -> None:
     )
     assert link.rejected["not_in_team"] == 1
     link._on_peer(
+        "companion/v1/m/peer/not-a-number", protocol.encode_peer(protocol.PeerValue(2, 1, t, t, "robust", "fly"), "m")
+    )
+    assert link.rejected["bad_key"] == 1
+    link._on_peer(
         protocol.key("m", "peer", 3), protocol.encode_peer(protocol.PeerValue(2, 5, t, t, "robust", "fly"), "m")
     )
     assert link.rejected["sender_mismatch"] == 1

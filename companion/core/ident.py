@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -75,18 +76,39 @@ class IdentState:
         )
 
 
+TAUS = np.asarray(TAUS_S)
+assert DEAD_TICKS == tuple(range(len(DEAD_TICKS)))  # the command history is indexed by dead ticks
+
+
+@lru_cache(maxsize=8)
 def _penalty(cfg: IdentConfig) -> np.ndarray:
     """(T, D) prior penalty shape: squared log distance of the lag, dead time in lag units."""
     eps = 0.05
-    taus = np.asarray(TAUS_S)[:, None]
+    taus = TAUS[:, None]
     dead = np.asarray(DEAD_TICKS)[None, :] * cfg.dt_s
     lag_term = np.log((taus + eps) / (cfg.prior_lag_s + eps)) ** 2
     dead_term = np.log((dead + eps) / (cfg.prior_dead_s + eps)) ** 2
     return lag_term + 0.5 * dead_term
 
 
+@lru_cache(maxsize=8)
+def _decay(dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """(1, T, 1) per-period decay of each candidate (0 for tau = 0), and its integral over the period."""
+    a = np.exp(-dt_s / np.maximum(TAUS, 1e-9))
+    keep = np.where(TAUS > 0, TAUS * (1.0 - a), 0.0)
+    return a[None, :, None], keep[None, :, None]
+
+
+MAX_GAP_PERIODS = 25  # a late tick steps the models through at most this many periods
+
+
 def update(
-    state: IdentState, course_rad: np.ndarray, omega_held: np.ndarray, cfg: IdentConfig, fresh: bool = True
+    state: IdentState,
+    course_rad: np.ndarray,
+    omega_held: np.ndarray,
+    cfg: IdentConfig,
+    fresh: bool = True,
+    periods: int = 1,
 ) -> IdentState:
     """One control period: the course measured now, the command held over the period that ended.
 
@@ -94,24 +116,37 @@ def update(
     link). The models still step with the command, but nothing is scored, here nor on the next
     fresh sample (its change would span two periods): a repeated sample reads as "the course
     stopped" and taught a 0.06 s lag in SITL under load.
+
+    ``periods`` > 1: the tick came late, that many periods after the last (the loop stalled).
+    The command was held all along, so the models step through every period, and the course
+    change, which spans them all, is not scored: read as one period it is several times what
+    any slow candidate predicts, and taught 0.07 s for a 0.2 s loop after a 0.1 s stall.
     """
+    if periods > 1:
+        for _ in range(min(periods, MAX_GAP_PERIODS) - 1):
+            state = update(state, course_rad, omega_held, cfg, fresh=False)
+        fresh = False
     dt = cfg.dt_s
-    taus = np.asarray(TAUS_S)
-    a = np.exp(-dt / np.maximum(taus, 1e-9))  # (T,) per-period decay (0 for tau = 0)
-    keep = np.where(taus > 0, taus * (1.0 - a), 0.0)
-    history = np.concatenate([np.asarray(omega_held, dtype=float)[:, None], state.history[:, :-1]], axis=1)
-    u = history[:, list(DEAD_TICKS)][:, None, :]  # (N, 1, D): the command each dead time sees now
-    w = state.rate
-    dtheta = u * dt + (w - u) * keep[None, :, None]  # (N, T, D) predicted course change
-    rate = u + (w - u) * a[None, :, None]
+    a, keep = _decay(dt)
+    history = np.empty_like(state.history)
+    history[:, 0] = omega_held
+    history[:, 1:] = state.history[:, :-1]
+    u = history[:, None, :]  # (N, 1, D): the command each dead time sees now (column = dead ticks)
+    w_u = state.rate - u
+    dtheta = u * dt + w_u * keep  # (N, T, D) predicted course change
+    rate = u + w_u * a
     course = np.asarray(course_rad, dtype=float)
     if not fresh:
         course = np.full_like(course, np.nan)
     seen = np.isfinite(state.course_prev) & np.isfinite(course)
+    if not seen.any():  # nothing to score: the models stepped, the evidence stands
+        return IdentState(rate, history, state.cost, course, state.lag_s, state.dead_s, state.evidence)
     meas = np.where(seen, np.nan_to_num(course) - np.where(seen, state.course_prev, 0.0), 0.0)
-    err = np.angle(np.exp(1j * (meas[:, None, None] - dtheta)))
-    spread = dtheta.max(axis=(1, 2)) - dtheta.min(axis=(1, 2))
-    excited = seen & (spread > cfg.excitation_rad)
+    err = (meas[:, None, None] - dtheta + math.pi) % (2.0 * math.pi) - math.pi  # wrapped to [-pi, pi)
+    flat = dtheta.reshape(dtheta.shape[0], -1)
+    excited = seen & (flat.max(axis=1) - flat.min(axis=1) > cfg.excitation_rad)
+    if not excited.any():
+        return IdentState(rate, history, state.cost, course, state.lag_s, state.dead_s, state.evidence)
     lam = math.exp(-dt / cfg.memory_s)
     cost = np.where(excited[:, None, None], lam * state.cost + err * err, state.cost)
     evidence = state.evidence + excited
@@ -125,9 +160,8 @@ def _estimate(cost: np.ndarray, evidence: np.ndarray, cfg: IdentConfig) -> tuple
     j = cost + cfg.prior_weight * best[:, None, None] * _penalty(cfg)[None]
     flat = j.reshape(n, -1).argmin(axis=1)
     ti, di = np.unravel_index(flat, j.shape[1:])
-    taus = np.asarray(TAUS_S)
     # Parabola through the neighbours on the lag axis (the grid is uneven: use the real abscissae).
-    lag = refine_on_grid(taus, j[np.arange(n), :, di], ti)
+    lag = refine_on_grid(TAUS, j[np.arange(n), :, di], ti)
     dead = np.asarray(DEAD_TICKS)[di] * cfg.dt_s
     none = evidence < cfg.min_evidence
     return np.where(none, cfg.prior_lag_s, lag), np.where(none, cfg.prior_dead_s, dead)

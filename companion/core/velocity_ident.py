@@ -72,13 +72,18 @@ def update(
     setpoint_m_s: np.ndarray,
     cfg: VelocityIdentConfig,
     fresh: bool = True,
+    periods: int = 1,
 ) -> VelocityIdentState:
     """One period: the velocity measured now (N, 2) and the setpoint sent now, to hold until the next tick.
 
     ``fresh`` False (the sample an earlier tick already had): the candidates step with the
-    setpoint, nothing is scored and nobody is pulled.
+    setpoint, nothing is scored and nobody is pulled. ``periods`` > 1 (a late tick): the
+    previous setpoint was held that many periods; the candidates step through all of them
+    (a first-order lag of a held input: the decay to that power) and nothing is scored.
     """
-    dt = cfg.dt_s
+    dt = cfg.dt_s * max(1, periods)
+    if periods > 1:
+        fresh = False
     v = np.asarray(v_m_s, dtype=float).reshape(-1, 2)
     if not fresh:
         v = np.full_like(v, np.nan)
@@ -99,6 +104,8 @@ def update(
     evidence = state.evidence + excited
     pull = 1.0 - math.exp(-dt / cfg.pull_s)
     pred = pred + pull * err
+    if not excited.any():  # nothing learnt: the estimate stands (and costs nothing)
+        return VelocityIdentState(pred, state.cost, sp, state.lag_s, state.evidence)
     return VelocityIdentState(pred, cost, sp, _estimate(cost, evidence, cfg), evidence)
 
 

@@ -1,10 +1,16 @@
 """MAVSDK v4 adapter: the only module that talks to the autopilot.
 
-- Telemetry arrives through the synchronous plugins' callbacks (MAVSDK's threads) and is kept
+- The position arrives through the synchronous plugin's callback (MAVSDK's thread) and is kept
   as *latest value + receive time*: no queue, so the control loop never reads a stale sample.
-- Setpoints go through the synchronous offboard call on a dedicated one-thread executor: slow
-  awaited plugin calls elsewhere (parameter time-outs) cannot stall it (measured: the shared
-  pool did, for 9 s).
+  The attitude and the gyro are *polled* at the tick from MAVSDK's own cache (its getters
+  return the newest value): every callback into Python costs about 0.1 ms of CPU (measured:
+  PX4's 100 Hz ATTITUDE plus 50 Hz ATTITUDE_QUATERNION fire 250 of them a second, 2.7 % of a
+  core per companion), and ten companions share two cores in SITL. The attitude's receive
+  time is when its autopilot stamp last changed.
+- Setpoints go through the synchronous offboard call, inline on the loop: it only encodes and
+  queues one MAVLink message (measured 3.6 us; MAVSDK's plugin resends it at 20 Hz on its own).
+  No executor: a thread hop cost 120 us of CPU per tick, and a shared pool, busy with slow
+  awaited calls elsewhere (parameter time-outs), once stalled the setpoints for 9 s.
 - Everything else (arm, takeoff, modes, params) uses the asyncio plugins.
 - ``hold_now()`` is safe to call from any thread: the watchdog uses it when the loop is stuck.
 """
@@ -15,7 +21,6 @@ import asyncio
 import math
 import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
@@ -72,12 +77,11 @@ class Autopilot:
         self.mavsdk: Mavsdk | None = None
         self.system = None
         self.pos_ned = Latest()
-        self.euler = Latest()
-        self.rates = Latest()  # body angular velocity (FRD, rad/s): the gyro
+        self._att_stamp_us = -1  # the newest polled ATTITUDE's autopilot stamp, and when it changed
+        self._att_seen_m = -math.inf
         self.flight_mode = Latest()
         self.armed = Latest()
         self.landed = Latest()
-        self._sp_pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="setpoint")
         self._sync_plugins: list = []
         self._hold_lock = threading.Lock()
 
@@ -94,46 +98,57 @@ class Autopilot:
         self.param = ParamAsync(self.system)
         tel = Telemetry(raw)
         tel.subscribe_position_velocity_ned(lambda d, _u: self.pos_ned.set(d))
-        tel.subscribe_attitude_euler(lambda d, _u: self.euler.set(d))
-        tel.subscribe_attitude_angular_velocity_body(lambda d, _u: self.rates.set(d))
         tel.subscribe_flight_mode(lambda d, _u: self.flight_mode.set(d))
         tel.subscribe_armed(lambda d, _u: self.armed.set(d))
         tel.subscribe_landed_state(lambda d, _u: self.landed.set(d))
+        self._tel = tel
         self._sync_offboard = Offboard(raw)
         self._sync_action = Action(raw)
         self._sync_plugins = [tel, self._sync_offboard, self._sync_action]
 
     def close(self) -> None:
-        self._sp_pool.shutdown(wait=False, cancel_futures=True)
         if self.mavsdk is not None:
             self.mavsdk.destroy()
 
     # ---- state ----------------------------------------------------------------------------
 
+    def _attitude_seen_m(self, stamp_us: int) -> float:
+        """Monotonic time the polled attitude last changed (its autopilot stamp moved)."""
+        if stamp_us != self._att_stamp_us:
+            self._att_stamp_us, self._att_seen_m = stamp_us, time.monotonic()
+        return self._att_seen_m
+
     def pose(self) -> Pose | None:
-        """Newest autopilot pose (LOCAL_POSITION_NED + ATTITUDE yaw), NED -> ENU."""
-        p, e = self.pos_ned.get(), self.euler.get()
-        if p is None or e is None:
+        """Newest autopilot pose (LOCAL_POSITION_NED + ATTITUDE yaw), NED -> ENU; call from one thread."""
+        p = self.pos_ned.get()
+        if p is None:
             return None
+        e = self._tel.attitude_euler()
+        if not math.isfinite(e.yaw_deg):  # MAVSDK's cache before the first attitude message
+            return None
+        seen_m = self._attitude_seen_m(e.timestamp_us)
         pos, vel = p[0].position, p[0].velocity
         x, y, z = ned_to_enu(pos.north_m, pos.east_m, pos.down_m)
         vx, vy, _ = ned_to_enu(vel.north_m_s, vel.east_m_s, vel.down_m_s)
-        theta = yaw_ned_to_enu(math.radians(e[0].yaw_deg))
-        return Pose(x, y, z, theta, min(p[1], e[1]), vx, vy)
+        theta = yaw_ned_to_enu(math.radians(e.yaw_deg))
+        return Pose(x, y, z, theta, min(p[1], seen_m), vx, vy)
 
     def yaw_rate_enu_rad_s(self, max_age_s: float = 0.2) -> float | None:
         """The nose's measured yaw rate (ENU, counter-clockwise), None if absent or older than ``max_age_s``.
 
-        MAVSDK fills it from ATTITUDE_QUATERNION's body rates (PX4 streams it at 50 Hz).
+        MAVSDK fills it from ATTITUDE's and ATTITUDE_QUATERNION's body rates (PX4 streams them at
+        100 and 50 Hz); it is as fresh as the attitude (the same messages), whose stamp tells.
         """
-        r = self.rates.get()
-        if r is None or time.monotonic() - r[1] > max_age_s or not math.isfinite(r[0].yaw_rad_s):
+        if time.monotonic() - self._attitude_seen_m(self._tel.attitude_euler().timestamp_us) > max_age_s:
             return None
-        return body_yaw_rate_frd_to_omega_enu(r[0].yaw_rad_s)
+        r = self._tel.attitude_angular_velocity_body()
+        if not math.isfinite(r.yaw_rad_s):
+            return None
+        return body_yaw_rate_frd_to_omega_enu(r.yaw_rad_s)
 
     def link_age_s(self) -> float:
         """Seconds since the newest telemetry of any kind (inf before the first)."""
-        stamps = [x.get() for x in (self.pos_ned, self.euler, self.flight_mode, self.armed, self.landed)]
+        stamps = [x.get() for x in (self.pos_ned, self.flight_mode, self.armed, self.landed)]
         return min((time.monotonic() - s[1] for s in stamps if s is not None), default=math.inf)
 
     def mode(self) -> FlightMode | None:
@@ -155,7 +170,7 @@ class Autopilot:
         MAVSDK's body frame is FRD, so it goes out as ``right_m_s = -left_m_s``.
         """
         sp = VelocityBodyYawspeed(forward_m_s, -left_m_s, down_m_s, omega_enu_to_yawspeed_deg_s(omega_enu_rad_s))
-        await asyncio.get_running_loop().run_in_executor(self._sp_pool, self._sync_offboard.set_velocity_body, sp)
+        self._sync_offboard.set_velocity_body(sp)
 
     async def start_offboard(self) -> None:
         """Offboard start on the same plugin instance that holds our setpoint (raises OffboardError)."""

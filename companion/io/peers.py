@@ -3,7 +3,8 @@
 Every companion publishes a :class:`companion.protocol.PeerValue` on
 ``companion/v1/<mission>/peer/<id>`` each tick and holds a liveliness token on
 ``companion/v1/<mission>/alive/<id>``. Messages from neighbours (the mission's graph) feed the
-consensus table; readiness is read from *every* UAV of the mission (the start needs all).
+consensus table; readiness is read from *every* UAV of the mission (the start needs all), and
+once the start is agreed only the neighbours are subscribed.
 Every rejected message is counted by reason; none can raise the team's value past the
 plausibility window.
 
@@ -35,7 +36,8 @@ from companion.io.zenoh_link import ZenohSettings, open_session, subscribe_to_lo
 log = logging.getLogger("companion.peers")
 
 READY_CHECK_S = 0.1  # of a member's repeated ready messages, one per this is verified (start-up CPU)
-ALIVE_CONFIRM_S = 0.1  # a lost liveliness token withdraws a member whose messages stopped this long
+KEEPALIVE_S = 0.1  # a value that has not changed is said again this often; a change goes out at once
+ALIVE_CONFIRM_S = 2.5 * KEEPALIVE_S  # a lost liveliness token withdraws a member silent this long
 
 
 @dataclass
@@ -76,6 +78,8 @@ class PeerLink:
         self.run = ""  # agreed at the start (agree_run)
         self.loop: asyncio.AbstractEventLoop | None = None
         self.verified_m: dict[int, float] = {}  # uav id -> last good signature (monotonic s), Zenoh's thread
+        self._said: tuple[float, str, str] | None = None  # the last (value, law, state) sent, and when
+        self._said_m = -math.inf
 
     async def open(self) -> None:
         loop = asyncio.get_running_loop()
@@ -84,10 +88,7 @@ class PeerLink:
         s = self.session
         self.pub = s.declare_publisher(protocol.key(self.mission, "peer", self.uav_id))
         self.token = s.liveliness().declare_token(protocol.key(self.mission, "alive", self.uav_id))
-        if self.shim == (0.0, 0.0, 0.0):  # parse and verify on Zenoh's thread, accept on the loop
-            self.sub = subscribe_to_loop(s, protocol.key(self.mission, "peer", "*"), loop, self._accept, self._screen)
-        else:
-            self.sub = subscribe_to_loop(s, protocol.key(self.mission, "peer", "*"), loop, self._through_shim)
+        self.subs = [self._subscribe("*")]
 
         def on_alive(sample) -> None:
             try:
@@ -99,6 +100,28 @@ class PeerLink:
             protocol.key(self.mission, "alive", "*"), on_alive, history=True
         )
 
+    def _subscribe(self, who: str | int):
+        """Peer messages from ``who`` (an id, or ``*``): parsed and verified on Zenoh's thread."""
+        k = protocol.key(self.mission, "peer", who)
+        if self.shim == (0.0, 0.0, 0.0):  # parse and verify on Zenoh's thread, accept on the loop
+            return subscribe_to_loop(self.session, k, self.loop, self._accept, self._screen)
+        return subscribe_to_loop(self.session, k, self.loop, self._through_shim)
+
+    def _narrow_to_neighbours(self) -> None:
+        """From the start on, hear the neighbours only: the others' values change nothing here.
+
+        Zenoh routes by subscription, so a non-neighbour's messages are then not even sent to
+        this process (ten UAVs on a ring: 2 of 9 streams instead of 9, the receive work and the
+        senders' fan-out cut by as much). The new subscriptions come first, so nothing said by
+        a neighbour falls in a gap; a message heard twice meanwhile is a ready one, idempotent.
+        """
+        if self.session is None:
+            return
+        narrow = [self._subscribe(n) for n in sorted(self.table.neighbours)]
+        for sub in self.subs:
+            sub.undeclare()
+        self.subs = narrow
+
     def close(self) -> None:
         if self.session is not None:
             try:
@@ -109,6 +132,19 @@ class PeerLink:
             self.session = None
 
     def publish(self, value: float, law: str, state: str) -> None:
+        """Say ``value`` in ``state``: at once if it changed, else once per ``KEEPALIVE_S``.
+
+        The robust law's value is the team deadline, an epoch that changes only when someone
+        raises it: said at every tick it cost each receiver a signature check (0.1 ms here) and
+        each sender a signature and a send for nothing (ten UAVs on two cores starved). What
+        changes still goes out the same tick; the repeats keep the neighbours' timeouts and
+        the liveliness cross-check fed.
+        """
+        now_m = time.monotonic()
+        said = (float(value), law, state)
+        if said == self._said and now_m - self._said_m < KEEPALIVE_S:
+            return
+        self._said, self._said_m = said, now_m
         self.seq += 1
         ages = None
         if state == "ready":  # what the neighbours need for the two-way clock estimate
@@ -129,6 +165,7 @@ class PeerLink:
         for u in sorted(self.team):
             h.update(f"|{u}:{self.boots.get(u, '')}".encode())
         self.run = h.hexdigest()[:16]
+        self._narrow_to_neighbours()
         return self.run
 
     def _through_shim(self, key: str, data: bytes) -> None:
@@ -180,7 +217,11 @@ class PeerLink:
     def _run_reason(self, msg: protocol.PeerValue, now: float) -> str | None:
         """Is this authenticated message of our run? Pins each member's boot at its first ready."""
         sender = msg.uav_id
-        if msg.run:  # said after its start: the agreed run or nothing
+        # Said after its start agreement: the agreed run or nothing. But a member's ready counts
+        # for one who has not agreed yet (its ready messages carry the run from the moment it
+        # agreed): else a member that missed one ready (30 % loss) could never hear the team
+        # again, and waited alone until the ready timeout.
+        if msg.run and (self.run or msg.state != "ready"):
             return None if msg.run == self.run else "other_run"
         pinned = self.boots.get(sender)
         if pinned is None:
