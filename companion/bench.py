@@ -99,10 +99,13 @@ def bench_ident() -> None:
 def bench_sim(quick: bool) -> None:
     from sitl.kinematic import run
 
-    sizes = (50, 1000) if quick else (50, 1000, 10_000)
+    sizes = (50, 200) if quick else (50, 1000, 10_000)
     for n in sizes:
         for rate in (50.0, 0.0):
-            base = MissionConfig(uavs=generate_uavs(Generator(n=n), 0), sim=Sim(dt_s=0.001, t_max_s=1.0, seed=0))
+            # Sim 2's density at every size (50 UAVs in a 10 m disc): 10,000 UAVs in a 10 m disc
+            # would overlap a hundred neighbours each, which no team flies.
+            gen = Generator(n=n, radius_m=10.0 * math.sqrt(n / 50))
+            base = MissionConfig(uavs=generate_uavs(gen, 0), sim=Sim(dt_s=0.001, t_max_s=1.0, seed=0))
             cfg = with_overrides(base, control={"rate_hz": rate}, comms={"delay_s": 0.1, "loss": 0.3})
             t0 = time.perf_counter()
             res = run(cfg, record=False)
@@ -112,7 +115,7 @@ def bench_sim(quick: bool) -> None:
                 f"simulator N={n:>6} ({law_at:14s}, dt 1 ms): {res.robot_steps / dt:12.3e} robot-steps/s"
                 f"  ({res.steps} steps in {dt:.2f} s)"
             )
-    print("  target >= 5e6 robot-steps/s at N = 10,000")
+    print("  target >= 5e6 robot-steps/s at N = 10,000 (Sim 2's density: the disc grows as sqrt(N))")
 
 
 def bench_auth() -> None:

@@ -1,4 +1,4 @@
-"""``companion`` command line: sim, bench (fly and replay arrive with the SITL issues).
+"""``companion`` command line: sim, fly, replay, keys, plot, zenoh-config, router, bench.
 
 Exit status: 0 when the mission is ok, 1 when it is not, 2 on bad input (config, arguments).
 """
@@ -60,6 +60,15 @@ def cmd_sim(args: argparse.Namespace) -> int:
     from sitl.kinematic import report_md, run
 
     cfg: MissionConfig = load(resolve_config(args.config), args.set or [])
+    if args.plots:  # before the flight: a directory we cannot write is bad input, not a crash after it
+        try:
+            Path(args.plots).mkdir(parents=True, exist_ok=True)
+            probe = Path(args.plots) / ".companion-write-test"
+            probe.write_text("")
+            probe.unlink()
+        except OSError as exc:
+            print(f"companion sim: cannot write the plots to {args.plots}: {exc.strerror or exc}", file=sys.stderr)
+            return 2
     result = run(cfg, record=bool(args.plots))
     s = result.summary
     if args.plots:
@@ -255,9 +264,30 @@ def cmd_keys(args: argparse.Namespace) -> int:
     return 0
 
 
+def _flight_log_problem(path: str) -> str | None:
+    """Why ``path`` is not a flight log ``companion fly --log`` wrote, in one line (None: it is)."""
+    p = Path(path)
+    if not p.is_file():
+        return f"no such file: {path}"
+    try:
+        with p.open(encoding="utf-8") as f:
+            header = f.readline().strip().split(",")
+    except UnicodeDecodeError:
+        return f"{path} is not a flight log (not text; `companion fly --log FILE` writes one)"
+    except OSError as exc:
+        return f"cannot read {path}: {exc.strerror or exc}"
+    if header[:1] != ["t_s"] or "event" not in header:
+        return f"{path} is not a flight log (no t_s ... event header; `companion fly --log FILE` writes one)"
+    return None
+
+
 def cmd_plot(args: argparse.Namespace) -> int:
     from companion.io.plots import plot_flight_logs
 
+    for path in args.logs:
+        if problem := _flight_log_problem(path):
+            print(f"companion plot: {problem}", file=sys.stderr)
+            return 2
     try:
         files = plot_flight_logs(args.logs, args.out, args.title)
     except (OSError, ValueError, KeyError) as exc:

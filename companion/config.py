@@ -316,7 +316,17 @@ class MissionConfig:
         return sorted({b if a == index else a for a, b in self.edge_list() if index in (a, b)})
 
     def diameter(self) -> int:
-        """Hops a value needs to reach every UAV of its part of the graph (the longest shortest path)."""
+        """Hops a value needs to reach every UAV of its part of the graph (the longest shortest path).
+
+        Closed form for the named graphs (a ring of n: n // 2, a chain: n - 1, complete: 1), so a
+        10,000-UAV ring costs nothing; a breadth-first search from every UAV for ``edges``.
+        """
+        n, g = self.n, self.comms.graph
+        if n < 2:
+            return 0
+        named = {"ring": n // 2, "chain": n - 1, "complete": 1}
+        if g in named:
+            return named[g]
         adj: dict[int, set[int]] = {i: set() for i in range(self.n)}
         for a, b in self.edge_list():
             adj[a].add(b)

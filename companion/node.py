@@ -190,6 +190,10 @@ class Node:
             self.event('warning: comms.auth = "none": messages unsigned, anyone on the network can speak for us')
         try:
             await self.peers.open()
+            self.event(
+                f"waiting for an autopilot heartbeat on {self.o.connect_url} (PX4 SITL instance N sends to"
+                " udp port 14540+N; a real PX4's companion link: --connect, e.g. serial:///dev/ttyAMA0:921600)"
+            )
             await self.ap.connect(self.o.connect_url)
             if self.o.pose_source == "mocap":
                 from companion.io.mocap_source import MocapSource
@@ -475,7 +479,6 @@ class Node:
                     now,
                     pose,
                     r,
-                    lstate,
                     value,
                     nmax,
                     float(omega),

@@ -12,7 +12,12 @@ a ground-station link from 18570+I to 14550. What it reproduces:
 - COMMAND_LONG / COMMAND_INT, each acknowledged: arm/disarm (denied when prearm fails),
   NAV_TAKEOFF to MIS_TAKEOFF_ALT, NAV_LAND, DO_SET_MODE, REQUEST_MESSAGE, SET_MESSAGE_INTERVAL;
   anything else UNSUPPORTED.
-- OFFBOARD only while setpoints stream (> 2 Hz for >= 1 s), else TEMPORARILY_REJECTED; setpoint
+- OFFBOARD as PX4 grants it: a setpoint arrived within COM_OF_LOSS_T and the estimate it needs is
+  valid (local position for a position setpoint, local velocity for a velocity one), else
+  TEMPORARILY_REJECTED (PX4: ``src/modules/commander/HealthAndArmingChecks/checks/
+  offboardCheck.cpp`` sets the mode requirement, ``src/modules/commander/Commander.cpp``
+  DO_SET_MODE answers TEMPORARILY_REJECTED when the mode change is refused). No time of streaming
+  is asked for: one setpoint and an immediate start (MAVSDK's own example) is accepted. Setpoint
   loss for COM_OF_LOSS_T triggers the COM_OBL_RC_ACT failsafe.
 - SET_POSITION_TARGET_LOCAL_NED in the frames and masks MAVSDK uses; anything else rejected and
   counted. Messages for another system id are ignored and counted; so is garbage.
@@ -378,7 +383,7 @@ class FakePX4:
             if mode not in px4.MODE_NAMES:
                 return denied
             if mode == px4.OFFBOARD:
-                if self.faults.refuse_offboard or not self._stream_ok():
+                if self.faults.refuse_offboard or not self._offboard_available():
                     return temp
             if mode == px4.TAKEOFF:
                 return self._run_command(M.MAV_CMD_NAV_TAKEOFF, p)
@@ -402,14 +407,18 @@ class FakePX4:
             return ok
         return M.MAV_RESULT_UNSUPPORTED
 
-    def _stream_ok(self) -> bool:
-        """PX4: setpoints must be arriving (> 2 Hz) and have been for at least 1 s."""
-        now = self.now()
-        times = [t for t in self.setpoint_times if now - t <= 1.5]
-        if not times or now - times[-1] > 0.5 or now - times[0] < 1.0:
+    def _offboard_available(self) -> bool:
+        """PX4's offboard mode requirement (commander ``offboardCheck.cpp``).
+
+        The last setpoint arrived within COM_OF_LOSS_T, and the estimate it needs is valid: the
+        local position for a position setpoint, the local velocity (here: the same estimate) for a
+        velocity one. Nothing about how long or how fast setpoints have streamed.
+        """
+        if not self.setpoint_times or self._pending_sp is None:
             return False
-        gaps = [b - a for a, b in zip(times, times[1:], strict=False)]
-        return all(g < 0.5 for g in gaps)
+        if self.now() - self.setpoint_times[-1] > float(self.params["COM_OF_LOSS_T"].value):
+            return False
+        return self.local_position_valid
 
     def _on_set_position_target_local_ned(self, msg) -> None:
         sp = self._decode_setpoint(msg)

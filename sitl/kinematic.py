@@ -292,11 +292,11 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
             for i, a in enumerate(u)
         ],
     }
-    summary.update(sep_stats.summary())
+    summary.update(sep_stats.summary(len(u)))
     if av.enabled and sep_stats.pairs:
         summary["ok"] = False
         if not summary["cause"] or summary["cause"] == "ok":
-            summary["cause"] = f"{len(sep_stats.pairs)} pairs closer than 2 r_c = {sep_stats.safe_m:g} m"
+            summary["cause"] = f"{sep_stats.pairs} pairs closer than 2 r_c = {sep_stats.safe_m:g} m"
     return SimResult(summary, hist, k + 1, robot_steps)
 
 
@@ -305,41 +305,96 @@ FULL_PAIRS_N = 200  # up to this many UAVs the distance matrix is cheaper than s
 
 @dataclass
 class Separation:
-    """How close the UAVs came: the minimum over the flight and every pair whose disks touched."""
+    """How close the UAVs came: the minimum over the flight and every pair whose disks touched.
+
+    Checked at every simulation step, exactly, with a Verlet list: the pairs within
+    ``2 * safe_m`` are found (sort and sweep) only when some UAV has moved more than
+    ``safe_m / 2`` since the last search; a pair left out was more than ``2 * safe_m`` apart
+    then and, each having moved less than ``safe_m / 2``, is still more than ``safe_m`` apart.
+    Between searches only the listed pairs are measured, in numpy. (Searching every step and
+    keeping the pairs in a dict took 5 of the 6 s of a 1,000-UAV second.) The minimum is exact
+    whenever some pair is within ``2 * safe_m``; when none is, it is the minimum at the searches.
+    """
 
     safe_m: float  # 2 r_c
     min_m: float = math.inf
-    pairs: dict = field(default_factory=dict)  # (id_i, id_j) -> (closest distance, t, x_i, y_i, x_j, y_j)
+    keys: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # i * N + j, sorted
+    best: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))  # per key: d, t, x_i, y_i, x_j, y_j
+    _ci: np.ndarray | None = None  # the listed pairs (i < j) and where everyone stood when listed
+    _cj: np.ndarray | None = None
+    _at: tuple[np.ndarray, np.ndarray] | None = None
 
-    def update(self, t: float, x: np.ndarray, y: np.ndarray, ids: np.ndarray | None = None) -> None:
-        n = len(x)
+    @property
+    def pairs(self) -> int:
+        """How many pairs came closer than 2 r_c."""
+        return len(self.keys)
+
+    def _list(self, x: np.ndarray, y: np.ndarray) -> None:
+        n, reach = len(x), 2.0 * self.safe_m
         if n <= FULL_PAIRS_N:
-            d = np.hypot(x[:, None] - x[None, :], y[:, None] - y[None, :])
             iu, ju = np.triu_indices(n, 1)
-            dd = d[iu, ju]
-            close = dd < self.safe_m
-            i, j, dist = iu[close], ju[close], dd[close]
-            self.min_m = min(self.min_m, float(dd.min()))
+            dd = np.hypot(x[iu] - x[ju], y[iu] - y[ju])
+            if dd.size:
+                self.min_m = min(self.min_m, float(dd.min()))
+            near = dd < reach
+            self._ci, self._cj = iu[near], ju[near]
         else:
-            i, j, dist = close_pairs(x, y, self.safe_m)
-            if dist.size:
-                self.min_m = min(self.min_m, float(dist.min()))
-            else:  # nobody within 2 r_c: the minimum is further, look within 4 r_c
-                _, _, far = close_pairs(x, y, 4.0 * self.safe_m)
-                if far.size:
-                    self.min_m = min(self.min_m, float(far.min()))
-        for a, b, dab in zip(i.tolist(), j.tolist(), dist.tolist(), strict=True):
-            key = (a, b)
-            if key not in self.pairs or dab < self.pairs[key][0]:
-                self.pairs[key] = (dab, t, float(x[a]), float(y[a]), float(x[b]), float(y[b]))
+            self._ci, self._cj, dd = close_pairs(x, y, reach)
+            if not dd.size:  # nobody within 2 safe_m: the minimum is further, look within 4
+                _, _, dd = close_pairs(x, y, 2.0 * reach)
+            if dd.size:
+                self.min_m = min(self.min_m, float(dd.min()))
+        self._at = (x.copy(), y.copy())
 
-    def summary(self) -> dict:
+    def update(self, t: float, x: np.ndarray, y: np.ndarray) -> None:
+        n = len(x)
+        if self._at is None or len(self._at[0]) != n:
+            self._list(x, y)
+        else:
+            moved2 = (x - self._at[0]) ** 2 + (y - self._at[1]) ** 2
+            if moved2.max() > (0.5 * self.safe_m) ** 2:
+                self._list(x, y)
+        i, j = self._ci, self._cj
+        if not i.size:
+            return
+        d = np.hypot(x[i] - x[j], y[i] - y[j])
+        self.min_m = min(self.min_m, float(d.min()))
+        close = d < self.safe_m
+        if not close.any():
+            return
+        i, j, dist = i[close], j[close], d[close]
+        k = i.astype(np.int64) * n + j
+        rows = np.column_stack([dist, np.full(dist.shape, t), x[i], y[i], x[j], y[j]])
+        if len(self.keys):
+            pos = np.searchsorted(self.keys, k)
+            known = self.keys[np.minimum(pos, len(self.keys) - 1)] == k
+        else:
+            pos, known = np.zeros(k.shape, np.int64), np.zeros(k.shape, bool)
+        closer = known.copy()
+        closer[known] = dist[known] < self.best[pos[known], 0]
+        self.best[pos[closer]] = rows[closer]
+        new = ~known
+        if new.any():
+            keys = np.concatenate([self.keys, k[new]])
+            order = np.argsort(keys, kind="stable")
+            self.keys, self.best = keys[order], np.concatenate([self.best, rows[new]])[order]
+
+    def summary(self, n: int) -> dict:
+        """The figures, with the 50 closest pairs (``n``: the team size the keys were made with)."""
+        first = np.argsort(self.best[:, 0], kind="stable")[:50]
         return {
             "min_separation_m": None if math.isinf(self.min_m) else self.min_m,
-            "pairs_closer_than_2rc": len(self.pairs),
+            "pairs_closer_than_2rc": self.pairs,
             "close_pairs": [
-                {"i": a, "j": b, "d_m": v[0], "t_s": v[1], "xy_i": v[2:4], "xy_j": v[4:6]}
-                for (a, b), v in sorted(self.pairs.items(), key=lambda kv: kv[1][0])[:50]
+                {
+                    "i": int(self.keys[q] // n),
+                    "j": int(self.keys[q] % n),
+                    "d_m": float(self.best[q, 0]),
+                    "t_s": float(self.best[q, 1]),
+                    "xy_i": [float(v) for v in self.best[q, 2:4]],
+                    "xy_j": [float(v) for v in self.best[q, 4:6]],
+                }
+                for q in first
             ],
         }
 

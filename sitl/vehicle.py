@@ -84,7 +84,7 @@ class Vehicle:
         if on_ground:
             pl.rest()
             s.vn = s.ve = s.vd = s.yaw_rate = 0.0
-            s.d_m = max(s.d_m, 0.0) if s.d_m > 0 else s.d_m
+            s.d_m = min(s.d_m, 0.0)  # on the ground, never below it (NED: down is positive)
             s.t_s += dt
             return
         rate = np.array([sp.yaw_rate or 0.0])

@@ -274,6 +274,7 @@ def _set1(tmp: Path, name: str) -> Path:
     return p
 
 
+@pytest.mark.sitl
 def test_sitl_an_outsider_forging_at_50_hz_changes_nothing_and_is_counted(tmp_path: Path) -> None:
     """Raises of 120 s with sequence 2^40 and withdrawals in UAV 2's name, unsigned and signed with
     guessed keys, tampered and re-addressed genuine messages, all flight long: the team arrives as
@@ -294,6 +295,7 @@ def test_sitl_an_outsider_forging_at_50_hz_changes_nothing_and_is_counted(tmp_pa
     assert "## Rejected messages" in report and "peer.bad_signature" in report
 
 
+@pytest.mark.sitl
 def test_sitl_two_teams_with_one_mission_name_on_shared_endpoints_do_not_mix(tmp_path: Path) -> None:
     """Two replays of Table I set 1 at once, the second's companions connected to the first's
     endpoints too: each team refuses the other's messages (another key table) and both arrive."""

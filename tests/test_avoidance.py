@@ -136,6 +136,31 @@ def test_close_pairs_agrees_with_the_distance_matrix() -> None:
     assert np.allclose(np.sort(d), np.sort(full[iu, ju]))
 
 
+@pytest.mark.parametrize("n", [40, 400])
+def test_separation_misses_no_close_pair_between_its_searches(n: int) -> None:
+    """The Verlet list searches only when someone moved half a safe distance; every step it must
+    still see what the full distance matrix sees: the minimum and each pair's closest approach."""
+    from sitl.kinematic import Separation
+
+    rng = np.random.default_rng(n)
+    x, y = rng.uniform(0, 12 * math.sqrt(n / 40), n), rng.uniform(0, 12 * math.sqrt(n / 40), n)
+    vx, vy = rng.normal(0, 3, n), rng.normal(0, 3, n)
+    sep, best, low = Separation(0.6), {}, math.inf
+    for step in range(400):
+        x, y = x + vx * 1e-3, y + vy * 1e-3
+        sep.update(step * 1e-3, x, y)
+        full = np.hypot(x[:, None] - x[None, :], y[:, None] - y[None, :])
+        iu, ju = np.triu_indices(n, 1)
+        low = min(low, float(full[iu, ju].min()))
+        for a, b in zip(*np.nonzero(np.triu(full < 0.6, 1)), strict=True):
+            best[(int(a), int(b))] = min(best.get((int(a), int(b)), math.inf), float(full[a, b]))
+    s = sep.summary(n)
+    assert s["pairs_closer_than_2rc"] == len(best) > 0
+    assert s["min_separation_m"] == pytest.approx(low, abs=1e-12)
+    for p in s["close_pairs"]:
+        assert p["d_m"] == pytest.approx(best[(p["i"], p["j"])], abs=1e-12)
+
+
 @pytest.mark.parametrize("name", ["crossing6"])
 def test_crossing_missions_keep_apart_and_arrive_together(name: str) -> None:
     from pathlib import Path

@@ -51,6 +51,33 @@ def test_sim_default_mission_and_not_ok_exit_1() -> None:
     assert p.returncode == 1 and json.loads(p.stdout)["ok"] is False
 
 
+def test_bad_paths_get_one_line_and_exit_2(tmp_path: Path) -> None:
+    """What a newcomer mistypes: one line that says what is wrong, exit status 2, no traceback."""
+    png = tmp_path / "a.png"
+    png.write_bytes(b"\x89PNG\r\n\x1a\n" + bytes(range(256)))
+    cases = {
+        str(CONFIGS / "table1_set1.toml"): "is not a flight log",
+        str(png): "is not a flight log (not text",
+        str(tmp_path / "missing.csv"): "no such file",
+    }
+    for path, says in cases.items():
+        p = companion("plot", path, "--out", str(tmp_path))
+        assert p.returncode == 2 and says in p.stderr and "Traceback" not in p.stderr, (path, p.stderr)
+        assert len(p.stderr.strip().splitlines()) == 1, p.stderr
+    p = companion("sim", "--plots", "/proc/nope")
+    assert p.returncode == 2 and "cannot write the plots to /proc/nope" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_fly_without_an_autopilot_says_what_it_waits_for() -> None:
+    p = companion(
+        "fly", "--config", str(CONFIGS / "table1_set1.toml"), "--uav", "1", "--connect", "udpin://0.0.0.0:14598",
+        "--no-multicast", "--zenoh-listen", "tcp/127.0.0.1:17698", "--set", 'comms.auth="none"',
+    )  # fmt: skip
+    assert p.returncode == 1, p.stderr
+    waiting = p.stderr.index("waiting for an autopilot heartbeat on udpin://0.0.0.0:14598")
+    assert p.stderr.index("no autopilot heartbeat on udpin://0.0.0.0:14598 within 10 s: is PX4") > waiting
+
+
 def test_a_failed_sim_still_writes_its_report_plots_and_json(tmp_path: Path) -> None:
     p = companion("sim", str(CONFIGS / "table1_set1.toml"), "--set", "sim.t_max_s=5", "--plots", str(tmp_path))
     assert p.returncode == 1

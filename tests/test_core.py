@@ -20,10 +20,10 @@ def test_neighbour_table_rejects_and_counts() -> None:
     assert t.offer(2, 1e9, 0.0, 3, 0.0, 0.0, 100.0) == "implausible"
     assert t.offer(2, 11.0, 0.0, 1, 0.0, 0.0, 100.0) == "replayed_or_reordered"
     assert t.offer(3, 20.0, 0.5, 1, 0.5, 0.0, 100.0) is None
-    assert t.max_value(5.0, 0.9) == 20.0
-    assert t.max_value(5.0, 1.2) == 20.0 and t.max_value(5.0, 1.6) == 5.0  # stale after 1 s
+    assert t.fresh(0.9) == {2: 10.0, 3: 20.0}
+    assert t.fresh(1.2) == {3: 20.0} and t.fresh(1.6) == {}  # stale after 1 s
     t.withdraw(3)
-    assert t.max_value(5.0, 0.9) == 10.0
+    assert t.fresh(0.9) == {2: 10.0}
     assert sum(t.rejected.values()) == 4
 
 

@@ -14,13 +14,15 @@ from fake_thread import FakeInThread
 from mavlink_client import RawClient
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync
-from mavsdk.asyncio.plugins.offboard import OffboardAsync, OffboardError, VelocityBodyYawspeed
+from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityBodyYawspeed
 from mavsdk.asyncio.plugins.param import ParamAsync
 from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync
 from pymavlink.dialects.v20 import common as M
 
 from sitl import px4
 from sitl.fake_px4 import FakeConfig, FakePX4, Faults
+
+pytestmark = pytest.mark.sitl  # fake PX4s flown by real MAVSDK and Zenoh: minutes
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -108,7 +110,10 @@ async def _eq(coro, want) -> bool:
     return (await coro) == want
 
 
-def test_offboard_needs_a_stream_and_pilot_takeover_is_reported() -> None:
+def test_offboard_as_px4_grants_it_and_pilot_takeover_is_reported() -> None:
+    """MAVSDK's own example: one setpoint, then start() at once. PX4 asks for a setpoint within
+    COM_OF_LOSS_T and a valid estimate, not for a second of streaming (commander offboardCheck.cpp)."""
+
     async def main():
         fake = FakePX4(FakeConfig(instance=21, gcs=False))
         await fake.start()
@@ -116,12 +121,7 @@ def test_offboard_needs_a_stream_and_pilot_takeover_is_reported() -> None:
         try:
             tel, off = TelemetryAsync(system), OffboardAsync(system)
             await airborne(fake, system)
-            await off.set_velocity_body(VelocityBodyYawspeed(0.5, 0.0, 0.0, 0.0))
-            with pytest.raises(OffboardError) as exc:
-                await off.start()  # one setpoint is no stream: PX4 says TEMPORARILY_REJECTED
-            assert exc.value.result.name == "COMMAND_DENIED"
-            assert fake.mode == px4.HOLD
-            await stream(off, VelocityBodyYawspeed(0.5, 0.0, 0.0, 0.0), 1.2)
+            await off.set_velocity_body(VelocityBodyYawspeed(0.0, 0.0, 0.0, 0.0))
             await off.start()
             assert fake.mode == px4.OFFBOARD
             fake.pilot_takeover()
@@ -259,6 +259,32 @@ def test_vision_mode_local_position_only_while_mocap_arrives() -> None:
             assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
             time.sleep(0.7)
             assert not fake.local_position_valid  # mocap stopped
+        finally:
+            c.close()
+
+
+def test_offboard_needs_a_recent_setpoint_and_a_valid_estimate_not_a_stream() -> None:
+    """PX4 (commander offboardCheck.cpp): the last setpoint within COM_OF_LOSS_T (1 s) and the
+    estimate it needs valid; else DO_SET_MODE is TEMPORARILY_REJECTED (Commander.cpp)."""
+    base, main = 1, px4.OFFBOARD[0]  # MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4's OFFBOARD main mode
+    with FakeInThread(FakeConfig(instance=27, gcs=False, vision=True)) as fake:
+        c = RawClient(27)
+        try:
+            assert c.command(M.MAV_CMD_DO_SET_MODE, base, main).result == M.MAV_RESULT_TEMPORARILY_REJECTED  # none yet
+            c.velocity_body(0.0)
+            assert (
+                c.command(M.MAV_CMD_DO_SET_MODE, base, main).result == M.MAV_RESULT_TEMPORARILY_REJECTED
+            )  # no estimate
+            for _ in range(10):  # mocap arrives: the local position (and velocity) estimate is valid
+                c.send(c.mav.vision_position_estimate_encode(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+                time.sleep(0.03)
+            time.sleep(1.2)  # ... but the one setpoint is now older than COM_OF_LOSS_T
+            c.send(c.mav.vision_position_estimate_encode(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+            assert c.command(M.MAV_CMD_DO_SET_MODE, base, main).result == M.MAV_RESULT_TEMPORARILY_REJECTED
+            c.send(c.mav.vision_position_estimate_encode(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+            c.velocity_body(0.0)  # one fresh setpoint is enough
+            assert c.command(M.MAV_CMD_DO_SET_MODE, base, main).result == M.MAV_RESULT_ACCEPTED
+            assert fake.mode == px4.OFFBOARD
         finally:
             c.close()
 

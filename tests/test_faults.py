@@ -30,6 +30,7 @@ def pgrep(pattern: str) -> list[str]:
     return subprocess.run(["pgrep", "-f", pattern], capture_output=True, text=True).stdout.split()
 
 
+@pytest.mark.sitl
 def test_the_fault_suite_survives_every_fault(tmp_path: Path) -> None:
     cfg = tmp_path / "ring5.toml"  # a private copy: its path tells this test's children apart
     cfg.write_text((ROOT / "mission_configs" / "sitl" / "ring5.toml").read_text())

@@ -10,6 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+pytestmark = pytest.mark.sitl  # fake PX4s flown by real MAVSDK and Zenoh: minutes
+
 ROOT = Path(__file__).resolve().parents[1]
 
 

@@ -11,6 +11,8 @@ import csv
 import time
 from pathlib import Path
 
+import pytest
+
 from companion.auth import MOCAP
 from companion.config import load
 from companion.io.keys import credentials, make_team
@@ -19,6 +21,8 @@ from companion.node import Node, NodeOptions
 from sitl import px4
 from sitl.fake_px4 import FakePX4, Faults, config_for_instance
 from sitl.mocap import MocapPublisher
+
+pytestmark = pytest.mark.sitl  # fake PX4s flown by real MAVSDK and Zenoh: minutes
 
 ROOT = Path(__file__).resolve().parents[1]
 BASE = (ROOT / "mission_configs" / "table1_set1.toml").read_text()

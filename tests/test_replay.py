@@ -9,6 +9,10 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
+pytestmark = pytest.mark.sitl  # fake PX4s flown by real MAVSDK and Zenoh: minutes
+
 ROOT = Path(__file__).resolve().parents[1]
 SITL = [
     "--set",

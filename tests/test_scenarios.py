@@ -53,6 +53,7 @@ def test_paper_law_fails_under_the_same_condition() -> None:
     assert not s["ok"]
 
 
+@pytest.mark.slow
 def test_sim2_fifty_uavs_twenty_seeds() -> None:
     good = 0
     for seed in range(20):

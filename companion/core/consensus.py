@@ -73,11 +73,6 @@ class NeighbourTable:
     def ages(self, now_s: float) -> dict[int, float]:
         return {k: now_s - e.received_s for k, e in self.entries.items()}
 
-    def max_value(self, own: float, now_s: float) -> float:
-        """max over self and fresh neighbours (the paper's T_i^d, self included)."""
-        vals = self.fresh(now_s).values()
-        return max([own, *vals])
-
 
 def edge_max(
     own: np.ndarray,

@@ -133,8 +133,11 @@ def update(
     history[:, 1:] = state.history[:, :-1]
     u = history[:, None, :]  # (N, 1, D): the command each dead time sees now (column = dead ticks)
     w_u = state.rate - u
-    dtheta = u * dt + w_u * keep  # (N, T, D) predicted course change
-    rate = u + w_u * a
+    dtheta = w_u * keep  # (N, T, D) predicted course change (in place: 10,000 UAVs x 105 models)
+    dtheta += u * dt
+    rate = w_u  # the buffer is free now
+    rate *= a
+    rate += u
     course = np.asarray(course_rad, dtype=float)
     if not fresh:
         course = np.full_like(course, np.nan)
@@ -142,13 +145,19 @@ def update(
     if not seen.any():  # nothing to score: the models stepped, the evidence stands
         return IdentState(rate, history, state.cost, course, state.lag_s, state.dead_s, state.evidence)
     meas = np.where(seen, np.nan_to_num(course) - np.where(seen, state.course_prev, 0.0), 0.0)
-    err = (meas[:, None, None] - dtheta + math.pi) % (2.0 * math.pi) - math.pi  # wrapped to [-pi, pi)
+    meas = (meas + math.pi) % (2.0 * math.pi) - math.pi  # the course change, wrapped to [-pi, pi)
     flat = dtheta.reshape(dtheta.shape[0], -1)
     excited = seen & (flat.max(axis=1) - flat.min(axis=1) > cfg.excitation_rad)
     if not excited.any():
         return IdentState(rate, history, state.cost, course, state.lag_s, state.dead_s, state.evidence)
+    err2 = np.subtract(meas[:, None, None], dtheta, out=dtheta)  # a period's change is far below pi
+    np.square(err2, out=err2)
     lam = math.exp(-dt / cfg.memory_s)
-    cost = np.where(excited[:, None, None], lam * state.cost + err * err, state.cost)
+    if excited.all():
+        cost = state.cost * lam
+        cost += err2
+    else:
+        cost = np.where(excited[:, None, None], lam * state.cost + err2, state.cost)
     evidence = state.evidence + excited
     lag, dead = _estimate(cost, evidence, cfg)
     return IdentState(rate, history, cost, course, lag, dead, evidence)

@@ -90,7 +90,13 @@ class Autopilot:
         await self.mavsdk.add_any_connection(url)
         self.system = await self.mavsdk.first_autopilot(timeout_s)
         if self.system is None:
-            raise ConnectionError(f"no autopilot heartbeat on {url} within {timeout_s:.0f} s")
+            raise ConnectionError(
+                f"no autopilot heartbeat on {url} within {timeout_s:.0f} s: is PX4 (or `python -m sitl.fake_px4`)"
+                " running and sending to this port? Another --connect URL?"
+            )
+        # The synchronous plugins (callbacks, cached getters, the inline setpoint) need the sync
+        # System the asyncio one wraps. MAVSDK v4's asyncio System takes it in its constructor
+        # but has no public accessor: this is the one private access, kept here.
         raw = self.system._system
         self.telemetry = TelemetryAsync(self.system)
         self.action = ActionAsync(self.system)

@@ -59,7 +59,6 @@ class FlightLog:
         t,
         pose,
         r,
-        lstate,
         value,
         nmax,
         omega,
