@@ -1,7 +1,8 @@
 """Peers over Zenoh: this UAV's value out, its neighbours' values in, readiness, liveliness.
 
 Every companion publishes a :class:`companion.protocol.PeerValue` on
-``companion/v1/<mission>/peer/<id>`` each tick and holds a liveliness token on
+``companion/v1/<mission>/peer/<id>`` (at once when its value changes, else every
+``KEEPALIVE_S``) and holds a liveliness token on
 ``companion/v1/<mission>/alive/<id>``. Messages from neighbours (the mission's graph) feed the
 consensus table; readiness is read from *every* UAV of the mission (the start needs all), and
 once the start is agreed only the neighbours are subscribed.
