@@ -1,4 +1,4 @@
-"""``companion`` command line: sim, fly, replay, keys, plot, zenoh-config, router, bench.
+"""``companion`` command line: sim, fly, mocap, fake-px4, replay, keys, plot, zenoh-config, router, bench.
 
 Exit status: 0 when the mission is ok, 1 when it is not, 2 on bad input (config, arguments).
 """
@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from importlib import resources
 from pathlib import Path
@@ -141,6 +142,80 @@ def cmd_fly(args: argparse.Namespace) -> int:
     return rc
 
 
+def _mock_body(text: str, axes: str) -> tuple[str, tuple, tuple]:
+    """``NAME=X,Y,Z[,YAW_DEG]`` in the mocap system's own frame, the yaw about its vertical axis
+    (Y for ``y_up``, Z otherwise: up for ``z_up``, down for ``ned`` as NED headings go)."""
+    name, _, nums = text.partition("=")
+    try:
+        v = [float(x) for x in nums.split(",")]
+        if not name or len(v) not in (3, 4):
+            raise ValueError
+    except ValueError:
+        raise ConfigError(f"--mock-body {text!r}: expected NAME=X,Y,Z[,YAW_DEG]") from None
+    half = math.radians(v[3] if len(v) == 4 else 0.0) / 2
+    c, s = math.cos(half), math.sin(half)
+    return name, tuple(v[:3]), (c, 0.0, s, 0.0) if axes == "y_up" else (c, 0.0, 0.0, s)
+
+
+def cmd_mocap(args: argparse.Namespace) -> int:
+    import threading
+
+    from companion.auth import MOCAP
+    from companion.io import mocap_bridge as mb
+    from companion.io.keys import credentials
+    from companion.io.zenoh_link import ZenohSettings, open_session
+
+    cfg = load(resolve_config(args.config or args.mission), args.set or [])
+    system = mb.SYSTEMS[args.system]
+    if system.needs_host and not args.host:
+        print(f"companion mocap: --host is needed for {system.name} (the mocap server's address)", file=sys.stderr)
+        return 2
+    mock = None
+    if system.name == "mock":
+        given = [_mock_body(t, cfg.mocap.axes) for t in args.mock_body]
+        mock = {n: (p, q) for n, p, q in given} if given else mb.mock_bodies_at_starts(cfg)
+    creds = credentials(cfg, MOCAP, args.keys)
+    zs = ZenohSettings(
+        listen=tuple(args.zenoh_listen),
+        connect=tuple(args.zenoh_connect),
+        multicast=False if args.no_multicast else None,
+        config_file=args.zenoh_config,
+    )
+    try:
+        mc = mb.connect(system, args.host, mock)
+    except RuntimeError as exc:
+        print(f"companion mocap: {exc}", file=sys.stderr)
+        return 1
+    session = open_session(zs)
+    publisher = mb.PosePublisher(session, cfg.mission.name, [u.id for u in cfg.uavs], creds)
+    bridge = mb.MocapBridge.for_mission(cfg, publisher, static=system.static, rate_hz=args.rate_hz)
+    stop = threading.Event()
+    try:
+        if args.check:
+            mb.run(mc, bridge, duration_s=1.0, status_every_s=math.inf)
+            print("\n".join(bridge.check_lines(cfg)))
+        else:
+            print(f"companion mocap: {system.name} -> {len(cfg.uavs)} UAV keys of mission {cfg.mission.name!r}")
+            mb.run(mc, bridge, duration_s=args.duration_s or math.inf, stop=stop)
+    except KeyboardInterrupt:
+        print("companion mocap: stopped")
+    finally:
+        publisher.close()
+        session.close()
+    return 0
+
+
+def cmd_fake_px4(argv: list[str]) -> int:
+    """Its flags are the fake's own (``sitl.fake_px4.entry``): handed over unparsed."""
+    from sitl.fake_px4.entry import main as fake_main
+
+    try:
+        fake_main(argv)
+    except KeyboardInterrupt:
+        return 130
+    return 0
+
+
 def cmd_faults(args: argparse.Namespace) -> int:
     from sitl.faults import catalogue, run_fault, summary_md, to_json
     from sitl.progress import ProgressView
@@ -199,7 +274,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 def _replay(args: argparse.Namespace) -> int:
     from sitl.kinematic import run
     from sitl.progress import ProgressView
-    from sitl.replay import ReplayError, run_sitl
+    from sitl.replay import ReplayError, mocap_plan, run_sitl
 
     configs = args.configs or [resolve_config(None, REPLAY_MISSION)]
     rows, rc = [], 0
@@ -211,8 +286,15 @@ def _replay(args: argparse.Namespace) -> int:
         else:
             view = ProgressView(sys.stderr if args.json else sys.stdout, f"replay {name}")
             try:
+                plan = mocap_plan(load(config, args.set or []), args.port_offset) if args.pose == "mocap" else None
                 s = run_sitl(
-                    config, args.set or [], out, view, port_offset=args.port_offset, connect=args.zenoh_connect
+                    config,
+                    args.set or [],
+                    out,
+                    view,
+                    plan,
+                    port_offset=args.port_offset,
+                    connect=args.zenoh_connect,
                 )
             except ReplayError as exc:
                 view.close()
@@ -374,12 +456,61 @@ def build_parser() -> argparse.ArgumentParser:
         "--fault-clock-offset", type=float, metavar="S", help="fault injection (SITL): this clock runs S seconds ahead"
     )
     f.set_defaults(func=cmd_fly)
+    from companion.io.mocap_bridge import SYSTEMS
+
+    mo = sub.add_parser(
+        "mocap",
+        help="bridge a motion-capture system's rigid bodies to the team's mocap keys (signed, ENU)",
+        description="Reads rigid bodies through the motioncapture library, maps each UAV's body"
+        " ([[uav]] mocap_body, default uav<id>) to the mission's ENU frame ([mocap] axes, origin,"
+        " yaw offset), drops missing, occluded, frozen and jumping poses, signs each pose with the"
+        " team's mocap key and publishes it for `companion fly --pose mocap`. Systems: "
+        + "; ".join(f"{s.name}: {s.note}" for s in SYSTEMS.values()),
+        epilog="examples:\n  companion mocap --config lab.toml --system vicon --host 192.0.2.10 --keys keys\n"
+        "  companion mocap --config lab.toml --system optitrack --host 192.0.2.11 --check\n"
+        "  companion mocap --config lab.toml --system mock --mock-body uav1=0,0,0,90\n"
+        "exit status: 0 stopped (Ctrl-C or --duration-s), 1 the system could not be reached, 2 bad input",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    mo.add_argument("mission", nargs="?", help="mission TOML (or --config)")
+    mo.add_argument("--config", help="mission TOML")
+    mo.add_argument("--system", choices=sorted(SYSTEMS), required=True, help="the mocap system's type")
+    mo.add_argument("--host", help="the mocap server's host name or address")
+    mo.add_argument(
+        "--mock-body",
+        action="append",
+        default=[],
+        metavar="NAME=X,Y,Z[,YAW_DEG]",
+        help="--system mock: a fixed body in the system's frame (default: every UAV at its start)",
+    )
+    mo.add_argument("--rate-hz", type=float, help="publish each body at most this often (default [mocap] rate_hz)")
+    mo.add_argument("--keys", metavar="DIR", help="the team's keys: signs with mocap.key (see `companion keys`)")
+    mo.add_argument("--check", action="store_true", help="print where each UAV's body is in the mission frame, exit")
+    mo.add_argument("--duration-s", type=float, help="stop after this long (default: until Ctrl-C)")
+    mo.add_argument("--zenoh-config", help="a Zenoh JSON5 config file")
+    mo.add_argument("--zenoh-listen", action="append", default=[], metavar="ENDPOINT", help="e.g. tcp/0.0.0.0:7447")
+    mo.add_argument("--zenoh-connect", action="append", default=[], metavar="ENDPOINT", help="e.g. tcp/10.0.0.5:7447")
+    mo.add_argument("--no-multicast", action="store_true", help="no multicast scouting (explicit endpoints only)")
+    mo.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE", help="override a config value")
+    mo.set_defaults(func=cmd_mocap)
+    fp = sub.add_parser(
+        "fake-px4",
+        help="a fake PX4 on MAVLink/UDP for SITL dry runs (same flags as python -m sitl.fake_px4)",
+        add_help=False,
+    )
+    fp.set_defaults(func=lambda a: cmd_fake_px4([]))  # (main() hands it its own flags first)
     r = sub.add_parser("replay", help="run missions end to end in SITL (fake PX4s + companion processes)")
     r.add_argument("configs", nargs="*", help=f"mission TOML files (default: the shipped {REPLAY_MISSION})")
     r.add_argument(
         "--faults", metavar="NAME[,NAME]|all", help=f"run the fault-injection suite (on the shipped {FAULT_MISSION})"
     )
     r.add_argument("--engine", choices=["sitl", "kinematic"], default="sitl")
+    r.add_argument(
+        "--pose",
+        choices=["autopilot", "mocap"],
+        default="autopilot",
+        help="mocap: the fakes have no GPS and stream their pose through the mocap bridge (as in a lab)",
+    )
     r.add_argument("--out", default="out/replay", help="report directory (one sub-directory per mission)")
     r.add_argument("--set", action="append", metavar="SECTION.KEY=VALUE")
     r.add_argument("--json", action="store_true", help="one JSON object per mission")
@@ -421,6 +552,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["fake-px4"]:
+        return cmd_fake_px4(argv[1:])
     parser = build_parser()
     try:
         args = parser.parse_args(argv)

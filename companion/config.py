@@ -21,6 +21,8 @@ import numpy as np
 from companion.core.cbf import CbfConfig
 from companion.core.ident import IdentConfig
 from companion.core.law import LawConfig
+from companion.core.mocap_frame import FrameMap
+from companion.core.pose_screen import ScreenConfig
 from companion.core.velocity_ident import VelocityIdentConfig
 
 GRAPHS = ("ring", "chain", "complete", "edges")
@@ -221,6 +223,26 @@ class Box:
 
 
 @dataclass(frozen=True)
+class Mocap:
+    """The motion-capture bridge (``companion mocap``): the system's frame in the mission's, and
+    which frames are measurements (see ``companion.core.mocap_frame`` and ``pose_screen``)."""
+
+    axes: str = "z_up"  # "z_up" (Vicon, Qualisys, most VRPN), "y_up" (OptiTrack Motive's default), "ned"
+    origin_x_m: float = 0.0  # the mission's origin as the mocap measures it (after the axis change)
+    origin_y_m: float = 0.0
+    origin_z_m: float = 0.0
+    yaw_offset_rad: float = 0.0  # the mission's x axis is the mocap's turned by this, CCW
+    latency_s: float = 0.0  # the system's latency (the Python driver reports none): stamp = arrival - this
+    max_speed_m_s: float = 5.0  # moved faster than this since its last good pose: a jump, not published
+    jump_margin_m: float = 0.1  # noise allowance on top of the speed bound
+    frozen_s: float = 0.25  # a pose bit-identical for this long is a held value (occluded): not published
+    rate_hz: float = 0.0  # publish each body at most this often (0: at the system's frame rate)
+
+
+MOCAP_AXES = ("z_up", "y_up", "ned")
+
+
+@dataclass(frozen=True)
 class Generator:
     kind: str = "random_disc"
     n: int = 50
@@ -248,6 +270,11 @@ class Uav:
     max_yaw_rate_rad_s: float
     target_x_m: float
     target_y_m: float
+    mocap_body: str = ""  # its rigid body's name in the mocap system (empty: "uav<id>")
+
+    @property
+    def body_name(self) -> str:
+        return self.mocap_body or f"uav{self.id}"
 
     @property
     def rho_m(self) -> float:
@@ -265,6 +292,7 @@ class MissionConfig:
     avoidance: Avoidance = field(default_factory=Avoidance)
     flight: Flight = field(default_factory=Flight)
     arena: Arena = field(default_factory=Arena)
+    mocap: Mocap = field(default_factory=Mocap)
     generator: Generator | None = None
     uavs: tuple[Uav, ...] = ()
     source: str = "<memory>"
@@ -513,6 +541,13 @@ def _validate(cfg: MissionConfig) -> None:
     for name in ("gamma_per_s", "range_s"):
         _positive(f"avoidance.{name}", getattr(a, name))
     _positive("avoidance.margin_m", a.margin_m, strict=False)
+    mc = cfg.mocap
+    if mc.axes not in MOCAP_AXES:
+        raise ConfigError(f"mocap.axes: unknown convention {mc.axes!r} (choose from {', '.join(MOCAP_AXES)})")
+    for name in ("max_speed_m_s", "frozen_s"):
+        _positive(f"mocap.{name}", getattr(mc, name))
+    for name in ("latency_s", "jump_margin_m", "rate_hz"):
+        _positive(f"mocap.{name}", getattr(mc, name), strict=False)
     if not cfg.uavs:
         raise ConfigError("uav: at least one [[uav]] (or a [generator]) is required")
     seen: set[int] = set()
@@ -524,6 +559,10 @@ def _validate(cfg: MissionConfig) -> None:
             raise ConfigError(f"uav[{i}].id: must be >= 0, got {u.id}")
         _positive(f"uav[{i}].speed_m_s", u.speed_m_s)
         _positive(f"uav[{i}].max_yaw_rate_rad_s", u.max_yaw_rate_rad_s)
+    bodies = [u.body_name for u in cfg.uavs]
+    for i, name in enumerate(bodies):
+        if bodies.index(name) != i:
+            raise ConfigError(f"uav[{i}].mocap_body: {name!r} is also UAV {cfg.uavs[bodies.index(name)].id}'s body")
     box = cfg.arena_box()
     if box is not None:
         if not (box.x_min_m < box.x_max_m and box.y_min_m < box.y_max_m and box.z_max_m > 0):
@@ -622,6 +661,7 @@ def from_dict(data: dict[str, Any], source: str = "<memory>") -> MissionConfig:
         "avoidance",
         "flight",
         "arena",
+        "mocap",
         "generator",
         "uav",
     }
@@ -639,6 +679,7 @@ def from_dict(data: dict[str, Any], source: str = "<memory>") -> MissionConfig:
         ("avoidance", Avoidance),
         ("flight", Flight),
         ("arena", Arena),
+        ("mocap", Mocap),
     ):
         parts[name] = _build(cls, data.get(name, {}), name)
     uav_list = data.get("uav", [])
@@ -752,3 +793,15 @@ def ident_config(cfg: MissionConfig) -> IdentConfig:
     c = cfg.control
     dt = 1.0 / c.rate_hz if c.rate_hz > 0 else cfg.sim.dt_s
     return IdentConfig(dt_s=dt, prior_lag_s=cfg.vehicle.prior_lag_s(), prior_dead_s=cfg.vehicle.dead_time_s or 0.0)
+
+
+def frame_map(cfg: MissionConfig) -> FrameMap:
+    """Where the mocap's frame sits in the mission's, from ``[mocap]``: the bridge and SITL alike."""
+    m = cfg.mocap
+    return FrameMap(m.axes, (m.origin_x_m, m.origin_y_m, m.origin_z_m), m.yaw_offset_rad)
+
+
+def screen_config(cfg: MissionConfig, static: bool = False) -> ScreenConfig:
+    """Which mocap poses are measurements, from ``[mocap]`` (``static``: a mock's fixed bodies)."""
+    m = cfg.mocap
+    return ScreenConfig(m.max_speed_m_s, m.jump_margin_m, m.frozen_s, static)

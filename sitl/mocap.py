@@ -1,21 +1,28 @@
-"""Simulated motion capture: a fake PX4's ground-truth pose published over Zenoh.
+"""Simulated motion capture: a fake PX4's ground-truth pose, through the real mocap bridge.
 
-Key ``companion/v1/<mission>/mocap/<id>`` (see ``companion.protocol``), ENU, stamped with the
-wall clock at the measurement, at ``rate_hz`` (100 by default), with optional latency, Gaussian
-noise and dropouts (each sample lost with ``dropout`` probability, or all of them during a
-``blackout(seconds)``). Signed with the team's ``mocap`` key when given credentials (as a
-real mocap bridge is), unsigned otherwise.
+Each sample is the fake's true ENU pose (plus optional Gaussian noise), expressed in the
+mission's mocap frame (``[mocap]`` axes, origin, yaw offset) as the lab's system would stream it,
+and handed to :class:`companion.io.mocap_bridge.MocapBridge`: the same screening, frame map,
+stamping, signing and publishing as ``companion mocap`` on a real system. ``latency_s`` delays
+the frame's arrival and is reported with it (as Vicon reports its own), so the stamp is the
+measurement time. Dropouts lose a sample with ``dropout`` probability, or all of them during a
+``blackout(seconds)``. Signed with the team's ``mocap`` key when given credentials.
 """
 
 from __future__ import annotations
 
 import asyncio
 import random
-import secrets
 import time
 from dataclasses import dataclass
 
-from companion import auth, protocol
+import numpy as np
+
+from companion import auth, clock
+from companion.config import MissionConfig, frame_map, screen_config
+from companion.core.mocap_frame import FrameMap, to_system
+from companion.core.pose_screen import ScreenConfig
+from companion.io.mocap_bridge import MocapBridge, PosePublisher
 from sitl.fake_px4 import FakePX4
 
 
@@ -38,20 +45,28 @@ class MocapPublisher:
         uav_id: int,
         settings: MocapSettings | None = None,
         creds: auth.Credentials = auth.NONE,
+        cfg: MissionConfig | None = None,
     ):
         self.fake = fake
-        self.mission = mission
-        self.creds = creds
-        self.boot = secrets.token_hex(8)
-        self.settings = settings or MocapSettings()
-        self.pub = session.declare_publisher(protocol.key(mission, "mocap", uav_id))
+        self.settings = s = settings or MocapSettings()
         self.uav_id = uav_id
-        self.seq = 0
-        self.sent = 0
+        self.publisher = PosePublisher(session, mission, [uav_id], creds)
+        noiseless = not (s.noise_m or s.noise_rad)  # an exact simulated pose is constant by design
+        if cfg is not None:
+            u = cfg.uavs[cfg.index_of(uav_id)]
+            self.body = u.body_name
+            self.frame_map = frame_map(cfg)
+            screen = screen_config(cfg, static=noiseless)
+        else:
+            self.body, self.frame_map, screen = f"uav{uav_id}", FrameMap(), ScreenConfig(static=noiseless)
+        self.bridge = MocapBridge(self.publisher, {self.body: uav_id}, self.frame_map, screen)
         self.blackout_until = 0.0
-        self.rng = random.Random(self.settings.seed + uav_id)
+        self.rng = random.Random(s.seed + uav_id)
         self._task: asyncio.Task | None = None
-        self.closed = False
+
+    @property
+    def sent(self) -> int:
+        return self.publisher.sent[self.uav_id]
 
     def blackout(self, seconds: float) -> None:
         """Fault: nothing is published for ``seconds``."""
@@ -67,8 +82,22 @@ class MocapPublisher:
                 await self._task
             except asyncio.CancelledError:
                 pass
-        self.closed = True
-        self.pub.undeclare()
+        self.publisher.close()
+
+    def _sample(self) -> dict:
+        """The system's frame: the true pose (with noise) in the mocap's own axes."""
+        s = self.settings
+        x, y, z, yaw = self.fake.enu_pose()
+        g = self.rng.gauss
+        if s.noise_m:
+            x, y, z = x + g(0, s.noise_m), y + g(0, s.noise_m), z + g(0, s.noise_m)
+        if s.noise_rad:
+            yaw += g(0, s.noise_rad)
+        p, q = to_system(self.frame_map, np.array([[x, y, z]]), np.array([yaw]))
+        return {self.body: (p[0], q[0])}
+
+    def _arrive(self, frame: dict) -> None:
+        self.bridge.frame(frame, clock.now_s(), latency_s=self.settings.latency_s)
 
     async def _run(self) -> None:
         s = self.settings
@@ -80,27 +109,8 @@ class MocapPublisher:
             await asyncio.sleep(max(0.0, next_t - time.monotonic()))
             if time.monotonic() < self.blackout_until or (s.dropout and self.rng.random() < s.dropout):
                 continue
-            x, y, z, yaw = self.fake.enu_pose()
-            g = self.rng.gauss
-            pose = protocol.MocapPose(
-                self.uav_id,
-                self.seq,
-                time.time(),
-                x + (g(0, s.noise_m) if s.noise_m else 0.0),
-                y + (g(0, s.noise_m) if s.noise_m else 0.0),
-                z + (g(0, s.noise_m) if s.noise_m else 0.0),
-                yaw + (g(0, s.noise_rad) if s.noise_rad else 0.0),
-                self.boot,
-            )
-            self.seq += 1
-            data = protocol.encode_mocap(pose, self.mission, self.creds.sign, self.creds.team_id)
+            frame = self._sample()
             if s.latency_s > 0:
-                loop.call_later(s.latency_s, self._put, data)
+                loop.call_later(s.latency_s, self._arrive, frame)
             else:
-                self._put(data)
-
-    def _put(self, data: bytes) -> None:
-        if self.closed:  # a delayed sample after stop()
-            return
-        self.pub.put(data)
-        self.sent += 1
+                self._arrive(frame)

@@ -65,6 +65,18 @@ class Plan:
     may_leave: frozenset[int] = frozenset()  # indices whose companion may end without arriving
 
 
+def mocap_plan(cfg: MissionConfig, port_offset: int = 0, rate_hz: float = 100.0) -> Plan:
+    """Every UAV on motion capture, as in a lab: each fake autopilot has no GPS (``--vision``) and
+    streams its true pose through the mocap bridge (``sitl.mocap``, the ``[mocap]`` frame, signed);
+    each companion steers by it and forwards it to the autopilot's estimator."""
+    base = cfg.flight.zenoh_port_base + port_offset
+    fake = {
+        i: ("--mocap-hz", str(rate_hz), "--vision", "--zenoh-connect", f"tcp/127.0.0.1:{base + i}", "--no-multicast")
+        for i in range(cfg.n)
+    }
+    return Plan(fake_args=fake, fly_args={i: ("--pose", "mocap", "--forward-mocap") for i in range(cfg.n)})
+
+
 MAVLINK_PORT_BASE = FakeConfig.port_base  # companion i listens on udp 14540+i, as for PX4 SITL
 FAKE_PORT_BASE = FakeConfig.local_base  # fake instance i sends from udp 14580+i
 

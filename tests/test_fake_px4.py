@@ -156,6 +156,54 @@ def test_params_over_mavsdk() -> None:
     asyncio.run(main())
 
 
+def test_parameter_protocol_as_px4_answers_it() -> None:
+    """PX4 ``mavlink_parameters.cpp``: unknown -> PARAM_ERROR, wrong type -> silence, other component
+    -> ignored, a match -> stored (even NaN) and echoed."""
+    with FakeInThread(FakeConfig(instance=37, gcs=False)) as fake:
+        c = RawClient(37)
+        REAL, INT = M.MAV_PARAM_TYPE_REAL32, M.MAV_PARAM_TYPE_INT32
+        try:
+            c.drain()
+            c.send(c.mav.param_set_encode(c.target, 1, b"NO_SUCH_PARAM", 1.0, REAL))
+            err = c.recv(1.0, "PARAM_ERROR")
+            assert err is not None and err.error == M.MAV_PARAM_ERROR_DOES_NOT_EXIST
+            assert err.param_id.rstrip("\x00") == "NO_SUCH_PARAM" and err.target_system == 245
+            c.send(c.mav.param_request_read_encode(c.target, 1, b"", 9999))
+            err = c.recv(1.0, "PARAM_ERROR")
+            assert err is not None and err.param_index == 9999
+            before = fake.params["MIS_TAKEOFF_ALT"].value
+            c.send(c.mav.param_set_encode(c.target, 1, b"MIS_TAKEOFF_ALT", 3.0, INT))  # a float param sent as int
+            assert c.recv(0.6, "PARAM_VALUE") is None and fake.params["MIS_TAKEOFF_ALT"].value == before
+            c.send(c.mav.param_set_encode(c.target, 42, b"MIS_TAKEOFF_ALT", 3.0, REAL))  # another component
+            assert c.recv(0.6, "PARAM_VALUE") is None and fake.counters["rejected:param_component"] == 1
+            c.send(c.mav.param_set_encode(c.target, 1, b"MIS_TAKEOFF_ALT", 3.0, REAL))
+            echo = c.recv(1.0, "PARAM_VALUE", lambda m: m.param_id.rstrip("\x00") == "MIS_TAKEOFF_ALT")
+            assert echo is not None and echo.param_value == pytest.approx(3.0)
+            c.send(c.mav.param_set_encode(c.target, 0, b"MPC_LAND_SPEED", math.nan, REAL))  # 0: all components
+            echo = c.recv(1.0, "PARAM_VALUE", lambda m: m.param_id.rstrip("\x00") == "MPC_LAND_SPEED")
+            assert echo is not None and math.isnan(echo.param_value)  # PX4 stores it: no NaN test there
+        finally:
+            c.close()
+
+
+def test_mavsdk_hears_an_unknown_parameter_as_px4_reports_it() -> None:
+    async def main():
+        fake = FakePX4(FakeConfig(instance=39, gcs=False))
+        await fake.start()
+        m, system = await connect(39)
+        try:
+            par = ParamAsync(system)
+            with pytest.raises(Exception) as exc:
+                await par.get_param_float("NO_SUCH_PARAM")
+            assert fake.counters[f"param_error:{M.MAV_PARAM_ERROR_DOES_NOT_EXIST}"] >= 1
+            return str(exc.value)
+        finally:
+            m.destroy()
+            await fake.stop()
+
+    assert "DOES_NOT_EXIST" in asyncio.run(main())  # at once, not after MAVSDK's retries time out
+
+
 def _raw_airborne(c: RawClient, fake: FakePX4) -> None:
     assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
     assert c.command(M.MAV_CMD_NAV_TAKEOFF).result == M.MAV_RESULT_ACCEPTED
@@ -332,12 +380,12 @@ def test_five_instances_distinct_ids_and_ports() -> None:
     asyncio.run(main())
 
 
-def test_process_entry_point_uses_the_mission_start_pose() -> None:
+@pytest.mark.parametrize("entry", [("-m", "sitl.fake_px4"), ("-m", "companion.cli", "fake-px4")])
+def test_process_entry_point_uses_the_mission_start_pose(entry: tuple[str, ...]) -> None:
     p = subprocess.Popen(
         [
             sys.executable,
-            "-m",
-            "sitl.fake_px4",
+            *entry,
             "--instance",
             "1",
             "--port-base",

@@ -68,7 +68,7 @@ async def fly_one(
     pub = session = None
     if pose == "mocap":
         session = open_session(loopback(port + 20, [port]))
-        pub = MocapPublisher(fake, session, cfg.mission.name, 1, creds=credentials(cfg, MOCAP))
+        pub = MocapPublisher(fake, session, cfg.mission.name, 1, creds=credentials(cfg, MOCAP), cfg=cfg)
         pub.start()
     node = Node(
         NodeOptions(

@@ -57,6 +57,20 @@ def test_replay_table1_set1_in_sitl(tmp_path: Path) -> None:
     assert not pgrep(str(cfg))  # every child stopped
 
 
+def test_replay_on_mocap_through_the_bridge_in_a_y_up_frame(tmp_path: Path) -> None:
+    """Every fake without GPS, its truth streamed in OptiTrack's Y-up frame turned 0.3 rad, through
+    the bridge's code; the companions steer by it and forward it (PX4 arms only on it)."""
+    cfg = tmp_path / "lab.toml"
+    cfg.write_text((ROOT / "mission_configs" / "sitl" / "table1_set1.toml").read_text())
+    frame = ("--set", 'mocap.axes="y_up"', "--set", "mocap.yaw_offset_rad=0.3", "--set", "mocap.origin_x_m=2.0")
+    (s,) = replay_json(str(cfg), "--out", str(tmp_path), "--pose", "mocap", *frame, timeout_s=240)
+    assert s["arrived"] == 2 and s["spread_s"] <= 0.10 and s["ratio"] <= 1.05, s
+    for u in (1, 2):
+        log = (tmp_path / "lab" / f"uav{u}.csv").read_text()
+        assert "mocap." not in log.split("rejected messages:")[-1].split("\n")[0]  # none refused
+    assert not pgrep(str(cfg))
+
+
 def test_a_child_killed_mid_replay_fails_the_replay_and_leaves_nothing(tmp_path: Path) -> None:
     cfg = tmp_path / "kill.toml"
     cfg.write_text((ROOT / "mission_configs" / "table1_set1.toml").read_text())
