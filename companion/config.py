@@ -694,6 +694,14 @@ def from_dict(data: dict[str, Any], source: str = "<memory>") -> MissionConfig:
         uavs = generate_uavs(gen, parts["sim"].seed)
     cfg = MissionConfig(**parts, generator=gen, uavs=uavs, source=source)
     _validate(cfg)
+    if gen is None:  # a hand-written start inside its own arrival disc is a typo, not a mission
+        for i, u in enumerate(cfg.uavs):
+            d = math.hypot(u.target_x_m - u.x_m, u.target_y_m - u.y_m)
+            if d <= cfg.mission.arrival_radius_m:
+                raise ConfigError(
+                    f"uav[{i}].target_x_m: UAV {u.id}'s target is its start ({d:.3f} m apart, inside the"
+                    f" arrival radius {cfg.mission.arrival_radius_m:g} m): nothing to fly"
+                )
     return cfg
 
 
@@ -723,7 +731,7 @@ def read_toml(p: Path, missing: str) -> dict[str, Any]:
 def load(path: str | Path, overrides: list[str] | tuple[str, ...] = ()) -> MissionConfig:
     """Read, apply ``--set`` overrides, validate."""
     p = Path(path)
-    data = read_toml(p, "no such config file")
+    data = read_toml(p, "no such config file (the shipped missions: `companion sim --list`)")
     for text in overrides:
         section, key, value = parse_override(text)
         if section == "uav":

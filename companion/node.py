@@ -30,6 +30,7 @@ Lifecycle, every transition logged with its reason:
 from __future__ import annotations
 
 import asyncio
+import json
 import logging
 import math
 import threading
@@ -47,7 +48,7 @@ from companion.core.law import LawState, Obs, hold_value, receding_cause, step
 from companion.core.metrics import pass_distance_m
 from companion.core.setpoint import body_to_world, body_velocity
 from companion.io.autopilot import Autopilot, Pose
-from companion.io.flightlog import REJECTED_EVENT, FlightLog
+from companion.io.flightlog import REJECTED_EVENT, WARNING_CODES, FlightLog, event_code
 from companion.io.keys import credentials
 from companion.io.peers import PeerLink
 from companion.io.zenoh_link import ZenohSettings
@@ -150,7 +151,9 @@ class Node:
         )
         self.state = State.CONNECT
         target = (self.uav.target_x_m, self.uav.target_y_m, self.uav.speed_m_s, self.uav.max_yaw_rate_rad_s)
-        self.flog = FlightLog(opts.log_path, neighbours, target) if opts.log_path else None
+        self.flog = (
+            FlightLog(opts.log_path, neighbours, target, opts.uav_id, cfg.control.law) if opts.log_path else None
+        )
         self.last_setpoint_m = time.monotonic()
         self.watchdog = Watchdog(self, cfg.flight.watchdog_s)
         self.events: list[str] = []
@@ -165,9 +168,18 @@ class Node:
 
     def event(self, text: str) -> None:
         self.events.append(text)
-        log.warning("uav %s: %s", self.o.uav_id, text)
+        level = logging.WARNING if event_code(text) in WARNING_CODES or "abort" in text else logging.INFO
+        log.log(level, "uav %s: %s", self.o.uav_id, text)
         if self.flog:
-            self.flog.event(clock.now_s(), self.state.value, text)
+            self.flog.event(clock.now_s(), self.state.value, text, self._mode_name())
+
+    def _mode_name(self) -> str:
+        """PX4's flight mode as MAVSDK last reported it ('' before the link is up)."""
+        try:
+            m = self.ap.mode()
+        except AttributeError:  # telemetry not subscribed yet
+            return ""
+        return getattr(m, "name", "") if m is not None else ""
 
     def goto(self, state: State, why: str) -> None:
         old, self.state = self.state, state
@@ -208,6 +220,8 @@ class Node:
             await self._arm_and_takeoff()
             self.goto(State.READY, f"at {self.o.cfg.mission.altitude_m} m")
             start_epoch = await self._ready()
+            if self.flog:
+                self.flog.start_epoch_s = start_epoch
             self.goto(State.FLY, f"start epoch {start_epoch:.3f}")
             await self._fly(start_epoch)
             await self._finish_arrived()
@@ -221,7 +235,7 @@ class Node:
             return 1
         finally:
             self.watchdog.stop_event.set()
-            self.event(f"{REJECTED_EVENT}{self.rejected_counts()}")
+            self.event(f"{REJECTED_EVENT}{json.dumps(self.rejected_counts())}")
             self.goto(State.DONE, self.result)
             if self.flog:
                 self.flog.close()
@@ -543,11 +557,14 @@ class Node:
         self.watchdog.armed = False
         self.peers.publish(0.0, self.o.cfg.control.law, "arrived")
         await self.ap.action.hold()
+        self.event("after the arrival: Hold commanded")
         if self.o.cfg.flight.land_on_arrival:
             await self.ap.action.land()
+            self.event("after the arrival: Land commanded")
             t_end = time.monotonic() + 30
             while self.ap.is_armed() and time.monotonic() < t_end:
                 await asyncio.sleep(0.2)
+            self.event("landed and disarmed" if not self.ap.is_armed() else "still armed 30 s after Land")
 
     async def _abort(self, exc: Abort) -> None:
         self.watchdog.armed = False

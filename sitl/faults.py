@@ -13,7 +13,6 @@ and checks from the flight logs what must hold:
 
 from __future__ import annotations
 
-import csv
 import json
 import time
 from dataclasses import dataclass, field
@@ -23,8 +22,8 @@ import numpy as np
 
 from companion.config import MissionConfig, load
 from companion.core.metrics import spread
+from companion.io.flightlog import read_events, read_ticks
 from companion.io.flightlog import rejected as rejected_in
-from companion.io.plots import read_flight_log
 from sitl.progress import ProgressView
 from sitl.replay import Action, Plan, ReplayError, first_entry, run_sitl
 
@@ -277,8 +276,8 @@ def catalogue(cfg: MissionConfig) -> dict[str, Fault]:
 
 
 def log_events(path: Path) -> list[tuple[float, str]]:
-    with path.open() as f:
-        return [(float(r["t_s"]), r["event"]) for r in csv.DictReader(f) if r["event"]]
+    """(when, text) of every event row of a flight log."""
+    return [(e.t_epoch_s, e.text) for e in read_events(path)]
 
 
 def evaluate(fault: Fault, cfg: MissionConfig, out: Path, summary: dict | None, error: str | None) -> dict:
@@ -314,7 +313,7 @@ def evaluate(fault: Fault, cfg: MissionConfig, out: Path, summary: dict | None, 
         if any(t is None for t in times):
             checks.append((f"part {list(part)} all arrive", False))
             continue
-        _, dist = first_entry([read_flight_log(logs[i]) for i in part], cfg.mission.arrival_radius_m)
+        _, dist = first_entry([read_ticks(logs[i]) for i in part], cfg.mission.arrival_radius_m)
         _, s_s = spread(np.array(dist), np.array([by_id[i].speed_m_s for i in part]), cfg.mission.arrival_radius_m)
         part_rows.append({"part": list(part), "spread_s": s_s})
         checks.append(
@@ -367,21 +366,20 @@ def _team_waited(uav: int, events: dict, logs: dict, tol_s: float = 0.1) -> list
     if not stale or not back:
         return [(f"UAV {uav} hovered and resumed", False)]
 
-    def fly_rows(path: Path) -> list[dict]:
-        with path.open() as f:
-            return [r for r in csv.DictReader(f) if not r["event"] and r["state"] == "fly"]
-
-    resumed = [r for r in fly_rows(logs[uav]) if float(r["t_s"]) > back[0] + 0.5]
-    if not resumed:
+    mine = read_ticks(logs[uav])
+    resumed = np.flatnonzero(mine["t_epoch_s"] > back[0] + 0.5)
+    if not resumed.size:
         return [(f"UAV {uav} flew on after resuming", False)]
-    need = float(resumed[0]["t_s"]) + float(resumed[0]["T_s"])  # its earliest arrival epoch then
+    k = resumed[0]
+    need = float(mine["t_epoch_s"][k] + mine["T_s"][k])  # its earliest arrival epoch then
     out = []
     for i, path in logs.items():
         if i == uav:
             continue
-        rows = fly_rows(path)
-        before = [float(r["value_s"]) for r in rows if float(r["t_s"]) < stale[0]]
-        after = [float(r["value_s"]) for r in rows if float(r["t_s"]) > back[0] + 0.5]
+        d = read_ticks(path)
+        t, value = d["t_epoch_s"], d["value_epoch_s"]
+        before = list(value[t < stale[0]])
+        after = list(value[t > back[0] + 0.5])
         if not before or not after:
             out.append((f"UAV {i} flew through UAV {uav}'s hover", False))
             continue

@@ -30,6 +30,7 @@ from companion.core.dubins import heading_to_target, path_length
 from companion.core.law import LawState, Obs, receding_cause, step
 from companion.core.metrics import close_pairs, lower_bound, spread
 from companion.core.setpoint import body_to_world, body_velocity
+from companion.report import flags
 from sitl.plant import Plant, plant_params
 
 
@@ -293,10 +294,13 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
         ],
     }
     summary.update(sep_stats.summary(len(u)))
+    summary["safe_separation_m"] = sep_stats.safe_m
+    summary["spread_tolerance_s"] = cfg.mission.spread_tolerance_s
     if av.enabled and sep_stats.pairs:
         summary["ok"] = False
         if not summary["cause"] or summary["cause"] == "ok":
             summary["cause"] = f"{sep_stats.pairs} pairs closer than 2 r_c = {sep_stats.safe_m:g} m"
+    summary["flags"] = flags(summary)
     return SimResult(summary, hist, k + 1, robot_steps)
 
 
@@ -471,6 +475,7 @@ def report_md(s: dict) -> str:
         f"- arrived {s['arrived']}/{s['n']}; first arrival t* = {f(s['t_first_s'])} s, last {f(s['t_last_s'])} s",
         f"- lower bound {f(s['lower_bound_s'])} s, ratio {f(s['ratio'], 4)}; spread {f(s['spread_s'], 4)} s",
         f"- plant {s['plant']}; left the arena: {s['left_arena']}",
+        *(f"- **flag**: {x}" for x in s.get("flags", [])),
         "",
         "| UAV | T_i(0) [s] | arrival [s] | distance at t* [m] | identified lag [s] | outcome |",
         "|---|---|---|---|---|---|",

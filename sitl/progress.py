@@ -1,4 +1,5 @@
-"""The replay's live view: per UAV its lifecycle state, r, T_i and flight mode, from the flight logs.
+"""The replay's live view: the flight's elapsed time; per UAV its lifecycle state, r, T_i, time to
+the team deadline and flight mode (also after the arrival: Hold, Land), from the flight logs.
 
 Only the tail of each log is read (the logs grow by 50 rows/s per UAV; rereading them whole every
 second cost the 2-core machine the CPU the companions need). On a terminal a rich table is
@@ -25,6 +26,8 @@ class UavProgress:
     r_m: float | None = None
     T_s: float | None = None
     mode: str = ""
+    to_deadline_s: float | None = None  # the team deadline minus now, at the newest tick
+    flight_s: float | None = None  # since the agreed start, at the newest row
 
 
 def _tail_rows(path: Path) -> list[dict[str, str]]:
@@ -55,11 +58,13 @@ def read_progress(cfg: MissionConfig, out: Path) -> list[UavProgress]:
             if tail:
                 last = tail[-1]
                 ticks = [x for x in tail if x.get("r_m")]
-                r = T = None
+                r = T = left = None
                 if ticks:
                     r, T = float(ticks[-1]["r_m"]), float(ticks[-1]["T_s"])
+                    left = float(ticks[-1]["time_to_deadline_s"]) if ticks[-1].get("time_to_deadline_s") else None
                 mode = next((x["flight_mode"] for x in reversed(tail) if x.get("flight_mode")), "")
-                item = UavProgress(u.id, last.get("state") or "start", r, T, mode)
+                since = next((float(x["t_flight_s"]) for x in reversed(tail) if x.get("t_flight_s")), None)
+                item = UavProgress(u.id, last.get("state") or "start", r, T, mode, left, since)
         rows.append(item)
     return rows
 
@@ -68,9 +73,21 @@ def _num(x: float | None) -> str:
     return "-" if x is None else f"{x:.2f}"
 
 
+def elapsed_s(rows: list[UavProgress]) -> float | None:
+    """The flight's elapsed time: the newest ``t_flight_s`` of any UAV (None before the start)."""
+    known = [p.flight_s for p in rows if p.flight_s is not None]
+    return max(known) if known else None
+
+
 def format_line(rows: list[UavProgress]) -> str:
-    """One plain line: ``1:fly r=3.58 T=3.62 | 2:...``."""
-    return " | ".join(f"{p.uav}:{p.state} r={_num(p.r_m)} T={_num(p.T_s)}" for p in rows)
+    """One plain line: ``t=2.1s 1:fly r=3.58 T=3.62 left=3.60 OFFBOARD | 2:...``."""
+    t = elapsed_s(rows)
+    head = f"t={t:.1f}s " if t is not None else ""
+    return head + " | ".join(
+        f"{p.uav}:{p.state} r={_num(p.r_m)} T={_num(p.T_s)} left={_num(p.to_deadline_s)}"
+        + (f" {p.mode}" if p.mode else "")
+        for p in rows
+    )
 
 
 class ProgressView:
@@ -85,12 +102,14 @@ class ProgressView:
     def table(self, rows: list[UavProgress]):
         from rich.table import Table
 
-        t = Table(title=self.title or None, title_justify="left")
-        for col in ("UAV", "state", "r (m)", "T_i (s)", "mode"):  # [..] would be rich markup
+        el = elapsed_s(rows)
+        title = " ".join(x for x in (self.title, f"t = {el:.1f} s" if el is not None else "") if x)
+        t = Table(title=title or None, title_justify="left")
+        for col in ("UAV", "state", "r (m)", "T_i (s)", "to deadline (s)", "mode"):  # [..] would be rich markup
             t.add_column(col, justify="right" if col != "state" and col != "mode" else "left")
         for p in rows:
             style = {"arrived": "green", "done": "green", "abort": "red"}.get(p.state, "")
-            t.add_row(str(p.uav), p.state, _num(p.r_m), _num(p.T_s), p.mode, style=style)
+            t.add_row(str(p.uav), p.state, _num(p.r_m), _num(p.T_s), _num(p.to_deadline_s), p.mode, style=style)
         return t
 
     def update(self, rows: list[UavProgress]) -> None:

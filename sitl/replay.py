@@ -26,9 +26,10 @@ import numpy as np
 from companion.config import MissionConfig, load
 from companion.core.dubins import heading_to_target, path_length
 from companion.core.metrics import crossing_time, lower_bound, spread
-from companion.io.flightlog import outcome, rejected
+from companion.io.flightlog import outcome, read_ticks, rejected
 from companion.io.keys import make_team
-from companion.io.plots import plot_flight_logs, read_flight_log
+from companion.io.plots import plot_flight_logs
+from companion.report import flags
 from sitl.fake_px4 import FakeConfig
 from sitl.progress import ProgressView, read_progress
 
@@ -284,17 +285,15 @@ def _act(a: Action, flies: list[subprocess.Popen], say, port_offset: int = 0) ->
 
 def timing(cfg: MissionConfig, logs: list[Path]) -> dict:
     """Setpoint-path timing measured in the flight logs (never assumed)."""
-    import csv
-
     period, pose_age, latency, peer_age = [], [], [], []
     for path in logs:
-        with path.open() as f:
-            rows = [r for r in csv.DictReader(f) if not r["event"] and r["state"] == "fly"]
-        period += [float(r["tick_period_s"]) for r in rows[1:]]
-        pose_age += [float(r["pose_age_s"]) for r in rows]
-        latency += [float(r["pose_to_setpoint_s"]) for r in rows]
-        for r in rows:
-            peer_age += [float(v) for k, v in r.items() if k.startswith("peer") and v]
+        d = read_ticks(path, peers=True)
+        period += list(d["tick_period_s"][1:])
+        pose_age += list(d["pose_age_s"])
+        latency += list(d["pose_to_setpoint_s"])
+        for k, v in d.items():
+            if k.startswith("peer"):
+                peer_age += list(v[np.isfinite(v)])
     target = 1.0 / cfg.control.rate_hz
     err = np.abs(np.array(period) - target)
 
@@ -333,7 +332,7 @@ def first_entry(data: list[dict], radius_m: float) -> tuple[np.ndarray, np.ndarr
     Measured: each logged r belongs to the pose's time (tick time - pose age); an entry is the
     interpolated crossing of R, not the tick that noticed it (up to 20 ms later).
     """
-    t_meas = [d["t_s"] - d["pose_age_s"] for d in data]
+    t_meas = [d["t_epoch_s"] - d["pose_age_s"] for d in data]
     t_arr = np.array([crossing_time(tm, d["r_m"], radius_m) for tm, d in zip(t_meas, data, strict=True)])
     t_star = float(t_arr.min())
     dist = np.array([max(float(np.interp(t_star, tm, d["r_m"])), radius_m) for tm, d in zip(t_meas, data, strict=True)])
@@ -346,9 +345,9 @@ def summarise(cfg: MissionConfig, logs: list[Path], out: Path, uavs: list | None
 
     ``uavs`` (default: all of the mission) are the UAVs whose ``logs`` these are.
     """
-    data = [read_flight_log(p) for p in logs]
+    data = [read_ticks(p) for p in logs]
     team = list(uavs) if uavs is not None else list(cfg.uavs)
-    t0 = min(d["t_s"][0] for d in data)
+    t0 = min(d["t_epoch_s"][0] for d in data)
     t_arr, dist = first_entry(data, cfg.mission.arrival_radius_m)
     t_star = float(t_arr.min())
     every = cfg.uavs
@@ -391,9 +390,11 @@ def summarise(cfg: MissionConfig, logs: list[Path], out: Path, uavs: list | None
         ],
     }
     summary["timing"] = timing(cfg, logs)
+    summary["spread_tolerance_s"] = cfg.mission.spread_tolerance_s
     summary["rejected"] = rejected_by_uav(cfg, out)
     summary["kinematic"] = comparison(cfg)
-    plots = plot_flight_logs([str(p) for p in logs], out, f"{cfg.mission.name} (SITL)")
+    summary["flags"] = flags(summary)
+    plots = plot_flight_logs([str(p) for p in logs], out, f"{cfg.mission.name} (SITL)", cfg.mission.arrival_radius_m)
     summary["plots"] = [str(p) for p in plots]
     (out / "report.md").write_text(report_md(summary))
     return summary
@@ -406,6 +407,7 @@ def report_md(s: dict) -> str:
         f"- first arrival t* = {s['t_first_s']:.3f} s, last {s['t_last_s']:.3f} s",
         f"- max T_i(0) = {s['max_T0_s']:.3f} s, lower bound {s['lower_bound_s']:.3f} s, ratio {s['ratio']:.4f}",
         f"- spread at t*: {s['spread_m']:.4f} m, {s['spread_s']:.4f} s -> {'OK' if s['ok'] else 'NOT OK'}",
+        *(f"- **flag**: {x}" for x in s.get("flags", [])),
         "",
         "| UAV | T_i(0) [s] | arrival [s] | distance at t* [m] |",
         "|---|---|---|---|",
@@ -430,6 +432,13 @@ def report_md(s: dict) -> str:
             f"| {k['engine']} | {k['law']} | {k['arrived']}/{k['n']} | {f(k['t_first_s'])} |"
             f" {f(k['ratio'], 4)} | {f(k['spread_s'], 4)} |"
         )
+    lines += [
+        "",
+        "`sitl`: this run (fake PX4s, real MAVSDK and Zenoh). `kinematic robust`: the simulator on the"
+        " same mission and plant, what the run should look like. `kinematic paper`: the paper's law as"
+        " printed, which assumes the vehicle turns at once; with a lagging vehicle it often misses"
+        " (`docs/paper-notes.md`).",
+    ]
     t = s.get("timing")
     if t:
         lines += [
@@ -437,7 +446,7 @@ def report_md(s: dict) -> str:
             "## Timing (measured in the flight logs)",
             "",
             f"- loop rate {t['rate_hz']:.2f} Hz; tick period error median {t['tick_error_median_ms']:.2f} ms,"
-            f" p99 {t['tick_error_p99_ms']:.2f} ms (target <= 2 ms)",
+            f" p99 {t['tick_error_p99_ms']:.2f} ms (target <= 2 ms{'' if t['tick_error_p99_ms'] <= 2 else ': OVER'})",
             f"- pose age median {t['pose_age_median_ms']:.1f} ms, p99 {t['pose_age_p99_ms']:.1f} ms;"
             f" pose-to-setpoint p99 {t['pose_to_setpoint_p99_ms']:.1f} ms",
             f"- peer value age median {t['peer_age_median_ms']:.1f} ms, p99 {t['peer_age_p99_ms']:.1f} ms",
@@ -482,7 +491,7 @@ def write_failure(cfg: MissionConfig, out: Path, cause: str) -> dict:
     flown = []
     for p in logs:
         try:
-            read_flight_log(p)
+            read_ticks(p)
             flown.append(p)
         except (OSError, ValueError, KeyError):
             pass
@@ -508,7 +517,10 @@ def write_failure(cfg: MissionConfig, out: Path, cause: str) -> dict:
             s["timing_error"] = str(exc)
         try:
             s["plots"] = [
-                str(p) for p in plot_flight_logs([str(p) for p in flown], out, f"{cfg.mission.name} (FAILED)")
+                str(p)
+                for p in plot_flight_logs(
+                    [str(p) for p in flown], out, f"{cfg.mission.name} (FAILED)", cfg.mission.arrival_radius_m
+                )
             ]
         except Exception as exc:  # noqa: BLE001 - a plot must not hide the cause
             s["plot_error"] = f"{type(exc).__name__}: {exc}"

@@ -76,6 +76,10 @@ def test_fly_without_an_autopilot_says_what_it_waits_for() -> None:
     assert p.returncode == 1, p.stderr
     waiting = p.stderr.index("waiting for an autopilot heartbeat on udpin://0.0.0.0:14598")
     assert p.stderr.index("no autopilot heartbeat on udpin://0.0.0.0:14598 within 10 s: is PX4") > waiting
+    assert "\x1b[" not in p.stdout + p.stderr  # MAVSDK's console colours stay out of log files
+    line = next(ln for ln in p.stderr.splitlines() if "waiting for an autopilot" in ln)
+    assert " INFO " in line  # a normal step is INFO; the unsigned-messages warning before it is WARNING
+    assert any(" WARNING " in ln and 'comms.auth = "none"' in ln for ln in p.stderr.splitlines())
 
 
 def test_a_failed_sim_still_writes_its_report_plots_and_json(tmp_path: Path) -> None:
@@ -92,3 +96,60 @@ def test_bench_prints_figures() -> None:
     p = companion("bench", "--quick")
     assert p.returncode == 0, p.stderr
     assert "evals/s" in p.stdout and "robot-steps/s" in p.stdout and "us" in p.stdout
+
+
+def test_every_command_explains_itself_with_examples_and_exit_status() -> None:
+    from companion.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if a.dest == "command")
+    names = [n for n in sub.choices if n != "fake-px4"]  # (its flags and help are the fake's own)
+    for name in names:
+        p = companion(name, "--help")
+        assert p.returncode == 0, (name, p.stderr)
+        assert "examples:" in p.stdout and "exit status:" in p.stdout, name
+        if "--set" in p.stdout:
+            assert "override one config value" in p.stdout, name
+    fake = companion("fake-px4", "--help")
+    assert fake.returncode == 0 and "--instance" in fake.stdout and "--vision" in fake.stdout
+    replay = companion("replay", "--help").stdout
+    assert "kill_one" in replay and "mocap_dropout" in replay  # the fault names
+
+
+def test_a_mission_is_given_positionally_or_as_config_everywhere(tmp_path: Path) -> None:
+    m = str(CONFIGS / "table1_set2.toml")
+    a, b = companion("sim", m, "--json"), companion("sim", "--config", m, "--json")
+    assert a.returncode == b.returncode == 0 and json.loads(a.stdout)["mission"] == json.loads(b.stdout)["mission"]
+    assert companion("keys", "--config", m, "--out", str(tmp_path / "k")).returncode == 0
+    p = companion("fly", "--uav", "1")
+    assert p.returncode == 2 and "which mission" in p.stderr
+    p = companion("sim", m, "--config", str(CONFIGS / "table1_set1.toml"))
+    assert p.returncode == 2 and "two missions" in p.stderr
+
+
+def test_the_flight_program_never_imports_the_harness_and_the_core_no_adapter() -> None:
+    """`companion fly` (and the mocap bridge) load no `sitl` module; `companion/core` imports no I/O."""
+    code = (
+        "import sys, companion.cli as c, companion.node, companion.io.mocap_bridge;"
+        "c.build_parser().parse_args(['fly', 'm.toml', '--uav', '1']);"
+        "print(sorted(m for m in sys.modules if m == 'sitl' or m.startswith('sitl.')))"
+    )
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert p.returncode == 0 and p.stdout.strip() == "[]", p.stdout + p.stderr
+    import ast
+
+    core = Path(__file__).resolve().parents[1] / "companion" / "core"
+    banned = ("companion.io", "sitl", "mavsdk", "zenoh", "asyncio", "socket", "companion.node")
+    for path in core.glob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text())):
+            mods = [a.name for a in node.names] if isinstance(node, ast.Import) else []
+            mods += [node.module or ""] if isinstance(node, ast.ImportFrom) else []
+            assert not any(m == b or m.startswith(b + ".") for m in mods for b in banned), (path.name, mods)
+
+
+def test_shipped_missions_are_listed_and_found_by_name() -> None:
+    listing = companion("sim", "--list")
+    assert listing.returncode == 0 and "sim1_group2.toml" in listing.stdout and "sitl/ring5.toml" in listing.stdout
+    by_name = companion("sim", "table1_set2", "--json")
+    assert by_name.returncode == 0 and json.loads(by_name.stdout)["mission"] == "table1_set2"
+    missing = companion("sim", "no_such_mission")
+    assert missing.returncode == 2 and "companion sim --list" in missing.stderr

@@ -57,6 +57,10 @@ BAD = [
     ("bool for number", lambda d: d["sim"].__setitem__("dt_s", True), "sim.dt_s"),
     ("unknown graph", lambda d: d["comms"].__setitem__("graph", "star"), "comms.graph"),
     ("bad edge id", lambda d: d["comms"].update(graph="edges", edges=[[1, 7]]), "comms.edges[0]"),
+    ("target at the start", lambda d: d["uav"][0].update(target_x_m=d["uav"][0]["x_m"], target_y_m=d["uav"][0]["y_m"]),
+     "uav[0].target_x_m"),  # fmt: skip
+    ("unknown mocap axes", lambda d: d.__setitem__("mocap", {"axes": "x_up"}), "mocap.axes"),
+    ("same mocap body", lambda d: [u.__setitem__("mocap_body", "cf1") for u in d["uav"]], "uav[1].mocap_body"),
 ]
 
 

@@ -10,6 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from companion.config import load
+
 pytestmark = pytest.mark.sitl  # fake PX4s flown by real MAVSDK and Zenoh: minutes
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -91,7 +93,19 @@ def test_two_companions_fly_table1_set1_and_arrive_together(tmp_path: Path) -> N
                 p.terminate()
                 p.wait(10)
     logs = [read_log(tmp_path / f"uav{u}.csv") for u in (1, 2)]
-    for rows, events in logs:
+    cfg = load(mission)
+    for u, (rows, events) in zip(cfg.uavs, logs, strict=True):
+        # the log says whose it is and where it goes; times since the start; no nan or inf text
+        assert {r["uav"] for r in rows} == {str(u.id)}
+        assert float(rows[0]["target_x_m"]) == pytest.approx(u.target_x_m) and rows[0]["target_y_m"]
+        flight = np.array([float(r["t_flight_s"]) for r in rows])
+        assert 0.0 <= flight[0] < 0.1 and np.all(np.diff(flight) > 0)
+        left = np.array([float(r["time_to_deadline_s"]) for r in rows])
+        # the team deadline, known within half a second (the first tick may not have heard the peer
+        # yet), counts down to the arrival
+        assert left[:25].max() == pytest.approx(15.9, abs=1.5) and abs(left[-1]) < 0.3
+        text = (tmp_path / f"uav{u.id}.csv").read_text()
+        assert "nan" not in text and "inf" not in text
         states = [e for e in events if e.startswith("state")]
         assert [s.split(":")[0] for s in states] == [
             "state connect -> preflight",
@@ -110,16 +124,16 @@ def test_two_companions_fly_table1_set1_and_arrive_together(tmp_path: Path) -> N
         # flight.pose_timeout_s (0.3 s) the companion must say so and hover: behaviour, not a timing.
         assert ages.max() <= 0.3 or any(e.startswith("pose stale") for e in events)
     # |r1 - r2| at the first arrival (the other UAV's r interpolated at that instant)
-    t_arr = [float(rows[-1]["t_s"]) for rows, _ in logs]
+    t_arr = [float(rows[-1]["t_epoch_s"]) for rows, _ in logs]
     first = int(np.argmin(t_arr))
     t_star = t_arr[first]
     r_first = float(logs[first][0][-1]["r_m"])
     other = logs[1 - first][0]
-    t_o = np.array([float(r["t_s"]) for r in other])
+    t_o = np.array([float(r["t_epoch_s"]) for r in other])
     r_o = np.array([float(r["r_m"]) for r in other])
     r_other = float(np.interp(t_star, t_o, r_o))
     assert abs(r_other - r_first) <= 0.05, (r_first, r_other)
-    assert t_star - float(logs[first][0][0]["t_s"]) == pytest.approx(15.9, abs=1.5)  # ~ max T_i(0)
+    assert t_star - float(logs[first][0][0]["t_epoch_s"]) == pytest.approx(15.9, abs=1.5)  # ~ max T_i(0)
     # the paper's Fig. 10 from the two logs
     p = subprocess.run(
         [

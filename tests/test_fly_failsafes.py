@@ -7,7 +7,6 @@ loopback), so the test can pull the faults' levers while they fly.
 from __future__ import annotations
 
 import asyncio
-import csv
 import time
 from pathlib import Path
 
@@ -15,6 +14,7 @@ import pytest
 
 from companion.auth import MOCAP
 from companion.config import load
+from companion.io.flightlog import read_events
 from companion.io.keys import credentials, make_team
 from companion.io.zenoh_link import loopback, open_session
 from companion.node import Node, NodeOptions
@@ -44,8 +44,7 @@ def mission(tmp: Path, uavs: int = 1, extra: str = "") -> Path:
 
 
 def events(log: Path) -> list[str]:
-    with log.open() as f:
-        return [r["event"] for r in csv.DictReader(f) if r["event"]]
+    return [e.text for e in read_events(log)]
 
 
 async def fly_one(

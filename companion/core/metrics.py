@@ -48,8 +48,8 @@ def pass_distance_m(x0_m: float, y0_m: float, x1_m: float, y1_m: float, xt_m: fl
 
 def spread(dist_m: np.ndarray, speed_m_s: np.ndarray, radius_m: float) -> tuple[float, float]:
     """(spread_m, spread_s) at the first arrival."""
-    out = np.maximum(dist_m - radius_m, 0.0)
-    return float(np.max(dist_m) - radius_m), float(np.max(out / speed_m_s))
+    out = np.maximum(dist_m - radius_m, 0.0)  # inside the disc is no spread (never negative)
+    return float(np.max(out)), float(np.max(out / speed_m_s))
 
 
 def lower_bound(r_m: np.ndarray, phi_rad: np.ndarray, speed_m_s: np.ndarray, rho_m: np.ndarray) -> tuple[float, float]:

@@ -13,11 +13,15 @@
   awaited calls elsewhere (parameter time-outs), once stalled the setpoints for 9 s.
 - Everything else (arm, takeoff, modes, params) uses the asyncio plugins.
 - ``hold_now()`` is safe to call from any thread: the watchdog uses it when the loop is stuck.
+- MAVSDK's own log lines go to Python's ``mavsdk`` logger (``mavsdk.logging.log_subscribe``)
+  instead of its console printer: plain text in the log files (no terminal colour codes), its
+  debug lines below the INFO level the companion logs at.
 """
 
 from __future__ import annotations
 
 import asyncio
+import logging
 import math
 import threading
 import time
@@ -38,6 +42,26 @@ from companion.core.frames import (
     omega_enu_to_yawspeed_deg_s,
     yaw_ned_to_enu,
 )
+
+_ROUTED = False
+
+
+def route_mavsdk_log() -> None:
+    """MAVSDK's log into the ``mavsdk`` Python logger, once per process."""
+    global _ROUTED
+    if _ROUTED:
+        return
+    from mavsdk.logging import LogLevel, log_subscribe
+
+    out = logging.getLogger("mavsdk")
+    levels = {LogLevel.DEBUG: logging.DEBUG, LogLevel.INFO: logging.INFO, LogLevel.WARN: logging.WARNING}
+
+    def handler(level: LogLevel, message: str, file: str | None, line: int) -> bool:
+        out.log(levels.get(level, logging.ERROR), "%s", message)
+        return True  # handled: MAVSDK prints nothing itself
+
+    log_subscribe(handler)
+    _ROUTED = True
 
 
 @dataclass(frozen=True)
@@ -86,6 +110,7 @@ class Autopilot:
         self._hold_lock = threading.Lock()
 
     async def connect(self, url: str, timeout_s: float = 10.0) -> None:
+        route_mavsdk_log()
         self.mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER))
         await self.mavsdk.add_any_connection(url)
         self.system = await self.mavsdk.first_autopilot(timeout_s)

@@ -1,50 +1,117 @@
-"""Flight log: one CSV per UAV, a header, one row per control tick, and event rows.
+"""The flight log: its schema, its writer and its readers, in one place (every tool reads it here).
 
-Columns (ENU, SI): wall time, pose, r, phi, T_i, the exchanged value (deadline epoch or T),
-the neighbours' max, omega, the identified course and velocity-loop lags, the setpoint
-(forward, left, down), flight mode, lifecycle state, each neighbour's age, and the
-setpoint-path timing: tick period, pose age at the tick, pose-to-setpoint latency. Event rows
-have only ``t_s``, ``state`` and ``event`` filled.
+One CSV per UAV: a header, one row per control tick (state ``fly``) and event rows. Columns, in
+order (ENU, SI; clocks named: ``_epoch_s`` is the team's synchronised wall clock as Unix time,
+``_s`` alone is a duration):
+
+=======================  ===========================================================================
+``t_epoch_s``            when the row was written
+``t_flight_s``           seconds since the team's agreed start (empty before it)
+``uav``                  this UAV's id
+``state``, ``flight_mode``  the companion's lifecycle state; PX4's mode at the tick
+``x_m`` ... ``theta_rad``   the pose the tick steered by (``theta_rad``: yaw, CCW from east)
+``target_x_m/_y_m``      this UAV's target
+``r_m``, ``phi_rad``, ``T_s``  distance and bearing to it, the virtual time (shortest path / speed)
+``value_epoch_s``        this UAV's exchanged value as an arrival epoch (robust law: the deadline it
+                         holds; paper law: now + its T_i)
+``neighbour_max_epoch_s``  the same for the neighbours' max (empty: no neighbour heard)
+``time_to_deadline_s``   the team deadline (the larger of the two) minus now
+``omega_rad_s``          the commanded yaw rate
+``lag_s``, ``velocity_lag_s``  the identified course and velocity-loop lags
+``sp_*_m_s``             the body-velocity setpoint (forward, left, down)
+``tick_period_s``, ``pose_age_s``, ``pose_to_setpoint_s``  the setpoint path's timing
+``event_code``, ``event``  event rows only: a code of :data:`EVENT_CODES` and the text
+``peer<j>_age_s``        each neighbour's message age (never negative: clock offsets are checked
+                         and logged before the start)
+=======================  ===========================================================================
+
+A number that is not known is an empty cell, never ``nan`` or ``-inf``.
 """
 
 from __future__ import annotations
 
 import csv
+import json
+import math
 from dataclasses import dataclass
 from pathlib import Path
+
+import numpy as np
 
 from companion.core.dubins import heading_to_target
 from companion.core.law import virtual_time
 
 COLUMNS = [
-    "t_s",
+    "t_epoch_s",
+    "t_flight_s",
+    "uav",
+    "state",
+    "flight_mode",
     "x_m",
     "y_m",
     "z_m",
     "theta_rad",
+    "target_x_m",
+    "target_y_m",
     "r_m",
     "phi_rad",
     "T_s",
-    "value_s",
-    "neighbour_max_s",
+    "value_epoch_s",
+    "neighbour_max_epoch_s",
+    "time_to_deadline_s",
     "omega_rad_s",
     "lag_s",
     "velocity_lag_s",
     "sp_forward_m_s",
     "sp_left_m_s",
     "sp_down_m_s",
-    "flight_mode",
-    "state",
     "tick_period_s",
     "pose_age_s",
     "pose_to_setpoint_s",
+    "event_code",
     "event",
 ]
+TICK_COLUMNS = [c for c in COLUMNS if c not in ("state", "flight_mode", "event_code", "event")]
+
+REJECTED_EVENT = "rejected messages: "  # the node's last words: every message it refused, by reason (JSON)
+
+#: event codes by the text an event starts with (first match); the readers select by code.
+EVENT_CODES: tuple[tuple[str, str], ...] = (
+    ("state ", "state"),  # "state A -> B: why"
+    (REJECTED_EVENT, "rejected"),
+    ("pose stale", "pose_stale"),
+    ("pose back", "pose_back"),
+    ("pose lost", "pose_lost"),
+    ("peer ", "peer"),  # liveliness, silence, clock offsets of one peer
+    ("team ", "team"),  # splits, deadline
+    ("clock ", "clock"),
+    ("fault injection", "fault"),
+    ("warning", "warning"),
+    ("not converging", "not_converging"),
+)
+WARNING_CODES = frozenset({"pose_stale", "pose_lost", "warning", "not_converging", "fault", "clock"})
+
+
+def event_code(text: str) -> str:
+    """The code of an event text (``note`` when none of :data:`EVENT_CODES` matches)."""
+    return next((code for prefix, code in EVENT_CODES if text.startswith(prefix)), "note")
+
+
+def _num(v: float, nd: int) -> str:
+    return f"{v:.{nd}f}" if isinstance(v, (int, float)) and math.isfinite(v) else ""
 
 
 class FlightLog:
-    def __init__(self, path: str | Path, neighbours: list[int], target: tuple[float, float, float, float]) -> None:
-        """``target`` = (x_m, y_m, speed_m_s, max_yaw_rate_rad_s) of this UAV, for phi and T."""
+    def __init__(
+        self,
+        path: str | Path,
+        neighbours: list[int],
+        target: tuple[float, float, float, float],
+        uav_id: int = 0,
+        law: str = "robust",
+    ) -> None:
+        """``target`` = (x_m, y_m, speed_m_s, max_yaw_rate_rad_s) of this UAV, for phi and T;
+        ``law`` says what the exchanged value is (robust: a deadline epoch; paper: T_i)."""
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.neighbours = neighbours
@@ -53,6 +120,9 @@ class FlightLog:
         self.header = COLUMNS + [f"peer{j}_age_s" for j in neighbours]
         self.w.writerow(self.header)
         self.target = target
+        self.uav_id = uav_id
+        self.law = law
+        self.start_epoch_s: float | None = None  # the agreed start, once known
 
     def row(
         self,
@@ -77,41 +147,116 @@ class FlightLog:
         xt, yt, v, wbar = self.target
         _, phi = heading_to_target(pose.x_m, pose.y_m, pose.theta_rad, xt, yt)
         T = virtual_time(r, phi, v, wbar)
+        if self.law == "paper":  # values are virtual times: as epochs, now + T
+            value, nmax = t + value, t + nmax
+        deadline = max(value, nmax)
+        since = t - self.start_epoch_s if self.start_epoch_s is not None else math.nan
         self.w.writerow(
             [
                 f"{t:.4f}",
+                _num(since, 4),
+                self.uav_id,
+                state,
+                mode,
                 f"{pose.x_m:.4f}",
                 f"{pose.y_m:.4f}",
                 f"{pose.z_m:.4f}",
                 f"{pose.theta_rad:.5f}",
+                f"{xt:.4f}",
+                f"{yt:.4f}",
                 f"{r:.4f}",
                 f"{phi:.5f}",
-                f"{T:.4f}",
-                f"{value:.4f}",
-                f"{nmax:.4f}",
+                _num(T, 4),
+                _num(value, 4),
+                _num(nmax, 4),
+                _num(deadline - t, 4),
                 f"{omega:.5f}",
-                f"{lag_s:.4f}" if lag_s == lag_s else "",
-                f"{velocity_lag_s:.4f}" if velocity_lag_s == velocity_lag_s else "",
+                _num(lag_s, 4),
+                _num(velocity_lag_s, 4),
                 f"{fwd:.3f}",
                 f"{left:.3f}",
                 f"{down:.3f}",
-                mode,
-                state,
                 f"{period:.5f}",
                 f"{pose_age:.5f}",
                 f"{latency:.5f}",
                 "",
+                "",
             ]
-            + [f"{ages[j]:.3f}" if j in ages else "" for j in self.neighbours]
+            + [f"{max(ages[j], 0.0):.3f}" if j in ages and math.isfinite(ages[j]) else "" for j in self.neighbours]
         )
 
-    def event(self, t: float, state: str, text: str) -> None:
-        i = COLUMNS.index("state")
-        self.w.writerow([f"{t:.4f}"] + [""] * (i - 1) + [state, "", "", "", text] + [""] * len(self.neighbours))
+    def event(self, t: float, state: str, text: str, mode: str = "") -> None:
+        """An event row; ``mode``: PX4's flight mode then (empty when not known)."""
+        cells = dict.fromkeys(COLUMNS, "")
+        cells.update(t_epoch_s=f"{t:.4f}", uav=self.uav_id, state=state, flight_mode=mode)
+        cells.update(event_code=event_code(text), event=text)
+        if self.start_epoch_s is not None:
+            cells["t_flight_s"] = f"{t - self.start_epoch_s:.4f}"
+        self.w.writerow([cells[c] for c in COLUMNS] + [""] * len(self.neighbours))
         self.f.flush()
 
     def close(self) -> None:
         self.f.close()
+
+
+# ---- readers --------------------------------------------------------------------------------
+
+
+def header_problem(path: str | Path) -> str | None:
+    """Why ``path`` is not a flight log (None when it is one): for one-line errors."""
+    p = Path(path)
+    try:
+        with p.open(newline="") as f:
+            header = next(csv.reader(f), [])
+    except FileNotFoundError:
+        return f"{path}: no such file"
+    except IsADirectoryError:
+        return f"{path}: a directory, not a flight log"
+    except (UnicodeDecodeError, csv.Error):
+        return f"{path} is not a flight log (not text; `companion fly --log FILE` writes one)"
+    except OSError as exc:
+        return f"{path}: {exc.strerror or exc}"
+    if header[:1] != ["t_epoch_s"] or "event" not in header:
+        return f"{path} is not a flight log (no t_epoch_s ... event header; `companion fly --log FILE` writes one)"
+    return None
+
+
+def read_ticks(path: str | Path, peers: bool = False) -> dict[str, np.ndarray]:
+    """The tick rows (state ``fly``) as float arrays by column (empty cells are NaN); with
+    ``peers``, the ``peer<j>_age_s`` columns too."""
+    with Path(path).open(newline="") as f:
+        reader = csv.DictReader(f)
+        cols = TICK_COLUMNS + ([c for c in reader.fieldnames or [] if c.startswith("peer")] if peers else [])
+        data: dict[str, list[float]] = {c: [] for c in cols}
+        for row in reader:
+            if row["event"] or row["state"] != "fly":
+                continue
+            for c in cols:
+                data[c].append(float(row[c]) if row[c] else math.nan)
+    if not data["t_epoch_s"]:
+        raise ValueError(f"{path}: no flight rows (state 'fly')")
+    return {c: np.asarray(v) for c, v in data.items()}
+
+
+@dataclass(frozen=True)
+class Event:
+    t_epoch_s: float
+    state: str
+    code: str  # one of EVENT_CODES' codes, or "note"
+    text: str
+
+
+def read_events(path: str | Path) -> list[Event]:
+    """Every event row, in order ([] when there is no log)."""
+    p = Path(path)
+    if not p.exists():
+        return []
+    with p.open(newline="") as f:
+        return [
+            Event(float(r["t_epoch_s"]), r["state"], r["event_code"], r["event"])
+            for r in csv.DictReader(f)
+            if r["event"]
+        ]
 
 
 @dataclass(frozen=True)
@@ -125,40 +270,27 @@ class Outcome:
 
 def outcome(path: str | Path) -> Outcome:
     """The companion writes an event for every state change; the last one says how it ended."""
-    p = Path(path)
-    if not p.exists():
+    if not Path(path).exists():
         return Outcome("", "no flight log was written", False)
     state, why, arrived = "", "no state change logged", False
-    with p.open(newline="") as f:
-        for row in csv.DictReader(f):
-            ev = row.get("event") or ""
-            if ev.startswith("state ") and "->" in ev:
-                head, _, reason = ev.partition(": ")
-                state = head.rsplit("-> ", 1)[-1].strip()
-                why = reason or head
-                arrived = arrived or state == "arrived"
+    for e in read_events(path):
+        if e.code == "state" and "->" in e.text:
+            head, _, reason = e.text.partition(": ")
+            state = head.rsplit("-> ", 1)[-1].strip()
+            why = reason or head
+            arrived = arrived or state == "arrived"
     return Outcome(state, why, arrived)
 
 
-REJECTED_EVENT = "rejected messages: "  # the node's last words: every message it refused, by reason
-
-
 def rejected(path: str | Path) -> dict[str, int]:
-    """What the companion refused, by ``source.reason`` (its ``rejected messages`` event; {} if none)."""
-    import ast
-
-    p = Path(path)
-    if not p.exists():
-        return {}
+    """What the companion refused, by ``source.reason`` (its ``rejected`` event; {} if none)."""
     out: dict[str, int] = {}
-    with p.open(newline="") as f:
-        for row in csv.DictReader(f):
-            ev = row.get("event") or ""
-            if ev.startswith(REJECTED_EVENT):
-                try:
-                    counts = ast.literal_eval(ev.removeprefix(REJECTED_EVENT))
-                except (ValueError, SyntaxError):
-                    continue
-                for k, v in counts.items():
-                    out[k] = out.get(k, 0) + int(v)
+    for e in read_events(path):
+        if e.code == "rejected":
+            try:
+                counts = json.loads(e.text.removeprefix(REJECTED_EVENT))
+            except ValueError:
+                continue
+            for k, v in counts.items():
+                out[k] = out.get(k, 0) + int(v)
     return out
