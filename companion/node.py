@@ -507,6 +507,7 @@ class Node:
                     left,
                     float(istate.lag_s[0]),
                     float(vstate.lag_s[0]),
+                    float(istate.dead_s[0]),
                 )
             last_tick = tick_m
             if self.o.stall_at_s is not None and now - start_epoch > self.o.stall_at_s:
@@ -562,8 +563,12 @@ class Node:
             await self.ap.action.land()
             self.event("after the arrival: Land commanded")
             t_end = time.monotonic() + 30
+            shown = self._mode_name()
             while self.ap.is_armed() and time.monotonic() < t_end:
                 await asyncio.sleep(0.2)
+                if (now := self._mode_name()) != shown:  # PX4's own report (1 Hz heartbeat): Hold, Land
+                    self.event(f"flight mode {now}")
+                    shown = now
             self.event("landed and disarmed" if not self.ap.is_armed() else "still armed 30 s after Land")
 
     async def _abort(self, exc: Abort) -> None:

@@ -17,7 +17,7 @@ order (ENU, SI; clocks named: ``_epoch_s`` is the team's synchronised wall clock
 ``neighbour_max_epoch_s``  the same for the neighbours' max (empty: no neighbour heard)
 ``time_to_deadline_s``   the team deadline (the larger of the two) minus now
 ``omega_rad_s``          the commanded yaw rate
-``lag_s``, ``velocity_lag_s``  the identified course and velocity-loop lags
+``lag_s``, ``dead_s``, ``velocity_lag_s``  the identified course lag and dead time, velocity-loop lag
 ``sp_*_m_s``             the body-velocity setpoint (forward, left, down)
 ``tick_period_s``, ``pose_age_s``, ``pose_to_setpoint_s``  the setpoint path's timing
 ``event_code``, ``event``  event rows only: a code of :data:`EVENT_CODES` and the text
@@ -61,6 +61,7 @@ COLUMNS = [
     "time_to_deadline_s",
     "omega_rad_s",
     "lag_s",
+    "dead_s",
     "velocity_lag_s",
     "sp_forward_m_s",
     "sp_left_m_s",
@@ -86,6 +87,7 @@ EVENT_CODES: tuple[tuple[str, str], ...] = (
     ("team ", "team"),  # splits, deadline
     ("clock ", "clock"),
     ("fault injection", "fault"),
+    ("flight mode ", "mode"),  # PX4's mode changed (after the arrival: Hold, Land)
     ("warning", "warning"),
     ("not converging", "not_converging"),
 )
@@ -143,6 +145,7 @@ class FlightLog:
         left=0.0,
         lag_s=float("nan"),
         velocity_lag_s=float("nan"),
+        dead_s=float("nan"),
     ):
         xt, yt, v, wbar = self.target
         _, phi = heading_to_target(pose.x_m, pose.y_m, pose.theta_rad, xt, yt)
@@ -172,6 +175,7 @@ class FlightLog:
                 _num(deadline - t, 4),
                 f"{omega:.5f}",
                 _num(lag_s, 4),
+                _num(dead_s, 4),
                 _num(velocity_lag_s, 4),
                 f"{fwd:.3f}",
                 f"{left:.3f}",
