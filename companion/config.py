@@ -20,7 +20,7 @@ import numpy as np
 
 from companion.core.cbf import CbfConfig
 from companion.core.ident import IdentConfig
-from companion.core.law import LawConfig
+from companion.core.law import LawConfig, LawTuning, knob
 from companion.core.mocap_frame import FrameMap
 from companion.core.pose_screen import ScreenConfig
 from companion.core.velocity_ident import VelocityIdentConfig
@@ -43,26 +43,15 @@ class Mission:
 
 
 @dataclass(frozen=True)
-class Control:
-    law: str = "robust"
-    k_theta: float = 100.0
-    rate_hz: float = 50.0  # 0: the law runs every simulator step
-    sync_enter_s: float = 1e-3
-    sync_leave_s: float = 0.05
-    margin_s: float = 0.0
-    count_tol_s: float = 0.25
-    lock_T_s: float = 1.5  # robust: commit to the team deadline when it is this close (0: off)
-    lock_slack_s: float = 0.05  # robust: ... unless late by more than this
-    home_T_s: float = 0.5  # robust: a committed UAV below this T flies the optimal path home
-    pose_filter_s: float = 0.1
-    raise_deadband_s: float = 0.02
-    gap_tol_s: float = 0.05
-    raise_persist_s: float = (
-        0.0  # robust: the own epoch raises the deadline only after exceeding it this long (0: at once)
+class Control(LawTuning):
+    """``[control]``: the laws' knobs (:class:`companion.core.law.LawTuning`, each defined there
+    once) and how the law is run."""
+
+    law: str = knob("robust", '`"robust"` or `"paper"`', low=None)
+    rate_hz: float = knob(50.0, "control rate; 0: the law runs every simulator step")
+    identify: bool = knob(
+        True, "identify the turn response in flight (false: fly on the `[vehicle]` belief alone)", low=None
     )
-    loiter_radius_rho: float = 2.5  # robust: an early UAV holds on a circle of this many rho round its target
-    converge_window_s: float = 15.0  # robust: a deadline receding 80 % of this in this long is not converging
-    identify: bool = True  # identify the turn response in flight (False: fly on the [vehicle] belief alone)
 
 
 @dataclass(frozen=True)
@@ -459,21 +448,14 @@ def _validate(cfg: MissionConfig) -> None:
     _positive("mission.altitude_m", m.altitude_m)
     if c.law not in LAW_NAMES:
         raise ConfigError(f"control.law: unknown law {c.law!r} (choose from {', '.join(LAW_NAMES)})")
-    _positive("control.k_theta", c.k_theta)
-    _positive("control.rate_hz", c.rate_hz, strict=False)
-    for name in (
-        "sync_enter_s",
-        "sync_leave_s",
-        "margin_s",
-        "count_tol_s",
-        "lock_T_s",
-        "lock_slack_s",
-        "home_T_s",
-        "pose_filter_s",
-        "raise_deadband_s",
-        "gap_tol_s",
-    ):
-        _positive(f"control.{name}", getattr(c, name), strict=False)
+    for f in fields(Control):  # every knob's bound, from its definition
+        low = f.metadata.get("low")
+        if low is not None:
+            value = getattr(c, f.name)
+            if (value <= low) if f.metadata.get("strict") else (value < low):
+                raise ConfigError(
+                    f"control.{f.name}: must be {'>' if f.metadata['strict'] else '>='} {low:g}, got {value!r}"
+                )
     if c.sync_leave_s < c.sync_enter_s:
         raise ConfigError("control.sync_leave_s: must be >= control.sync_enter_s")
     if k.graph not in GRAPHS:
@@ -501,12 +483,6 @@ def _validate(cfg: MissionConfig) -> None:
         _positive(f"plant.{name}", getattr(pl, name))
     for name in ("vel_i_1_s2", "vel_d"):
         _positive(f"plant.{name}", getattr(pl, name), strict=False)
-    for name in ("raise_persist_s", "loiter_radius_rho", "converge_window_s"):
-        _positive(f"control.{name}", getattr(c, name), strict=False)
-    if c.loiter_radius_rho < 2.2:
-        raise ConfigError(
-            f"control.loiter_radius_rho: must be >= 2.2 (outside D with its band), got {c.loiter_radius_rho}"
-        )
     _positive("sim.dt_s", s.dt_s)
     _positive("sim.t_max_s", s.t_max_s)
     if c.rate_hz > 0 and 1.0 / c.rate_hz < s.dt_s * (1 - 1e-9):
@@ -752,7 +728,8 @@ def with_overrides(cfg: MissionConfig, **sections: dict[str, Any]) -> MissionCon
 
 
 def law_config(cfg: MissionConfig) -> LawConfig:
-    """The law's tuning from a mission config: one place, used by sim and fly alike.
+    """The law's configuration from a mission: ``[control]``'s knobs as they are, plus what the
+    mission and the belief fix. One place, used by sim and fly alike.
 
     The lag it carries is the *belief* (``[vehicle]``, else the default), the seed of the
     identification; the plant never enters here.
@@ -760,27 +737,26 @@ def law_config(cfg: MissionConfig) -> LawConfig:
     c = cfg.control
     dt = 1.0 / c.rate_hz if c.rate_hz > 0 else cfg.sim.dt_s
     return LawConfig(
+        **{f.name: getattr(c, f.name) for f in fields(LawTuning)},
         law=c.law,
         expect_peers=cfg.n > 1,
-        k_theta=c.k_theta,
         dt_s=dt,
         yaw_lag_s=cfg.vehicle.prior_lag_s(),
-        sync_enter_s=c.sync_enter_s,
-        sync_leave_s=c.sync_leave_s,
-        margin_s=c.margin_s,
-        count_tol_s=c.count_tol_s,
-        lock_T_s=c.lock_T_s,
-        lock_slack_s=c.lock_slack_s,
-        home_T_s=c.home_T_s,
         settle_s=cfg.consensus_time_s(),
-        pose_filter_s=c.pose_filter_s,
-        raise_deadband_s=c.raise_deadband_s,
-        gap_tol_s=c.gap_tol_s,
         arrival_radius_m=cfg.mission.arrival_radius_m,
-        raise_persist_s=c.raise_persist_s,
-        loiter_radius_rho=c.loiter_radius_rho,
-        converge_window_s=c.converge_window_s,
     )
+
+
+def knob_table(cls: type, section: str) -> list[str]:
+    """The README rows of a section's knobs, from their definitions (``| key | default | meaning |``)."""
+    rows = []
+    own = cls.__dict__.get("__annotations__", {})  # the section's own fields first, then inherited
+    for i, f in enumerate(sorted(fields(cls), key=lambda f: f.name not in own)):
+        d = f.default
+        shown = f'`"{d}"`' if isinstance(d, str) else ("true" if d is True else "false" if d is False else f"{d:g}")
+        key = f"`[{section}] {f.name}`" if i == 0 else f"`{f.name}`"
+        rows.append(f"| {key} | {shown} | {f.metadata.get('doc', '')} |")
+    return rows
 
 
 def cbf_config(cfg: MissionConfig) -> CbfConfig:

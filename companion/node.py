@@ -91,7 +91,7 @@ class NodeOptions:
     keys_dir: str | None = None  # the team's key directory (companion keys); else comms.keys_dir
 
 
-async def _next_tick(next_tick_m: float, period_s: float) -> float:
+async def _next_tick(next_tick_mono_s: float, period_s: float) -> float:
     """Sleep until the next tick; after a stall, re-phase rather than burst.
 
     Catching up on missed ticks sent setpoints 1 ms apart (nothing flies them) and fed the
@@ -99,9 +99,9 @@ async def _next_tick(next_tick_m: float, period_s: float) -> float:
     half a period away.
     """
     now = time.monotonic()
-    next_tick_m = max(next_tick_m + period_s, now + 0.5 * period_s)
-    await asyncio.sleep(next_tick_m - now)
-    return next_tick_m
+    next_tick_mono_s = max(next_tick_mono_s + period_s, now + 0.5 * period_s)
+    await asyncio.sleep(next_tick_mono_s - now)
+    return next_tick_mono_s
 
 
 class Watchdog(threading.Thread):
@@ -116,7 +116,7 @@ class Watchdog(threading.Thread):
 
     def run(self) -> None:
         while not self.stop_event.wait(0.02):
-            last = self.node.last_setpoint_m
+            last = self.node.last_setpoint_mono_s
             if self.armed and not self.fired and time.monotonic() - last > self.timeout_s:
                 self.fired = True
                 ok = self.node.ap.hold_now()
@@ -154,11 +154,11 @@ class Node:
         self.flog = (
             FlightLog(opts.log_path, neighbours, target, opts.uav_id, cfg.control.law) if opts.log_path else None
         )
-        self.last_setpoint_m = time.monotonic()
+        self.last_setpoint_mono_s = time.monotonic()
         self.watchdog = Watchdog(self, cfg.flight.watchdog_s)
         self.events: list[str] = []
         self.result = "aborted"
-        self.offboard_ack_m: float | None = None  # when the autopilot accepted offboard
+        self.offboard_ack_mono_s: float | None = None  # when the autopilot accepted offboard
         self.offboard_seen = False  # telemetry (1 Hz heartbeat) has shown OFFBOARD since
         self.mocap = None
         self.stop_signal: str | None = None
@@ -236,6 +236,8 @@ class Node:
         finally:
             self.watchdog.stop_event.set()
             self.event(f"{REJECTED_EVENT}{json.dumps(self.rejected_counts())}")
+            if self.mocap is not None and self.mocap.forward_failed:
+                self.event(f"warning: {self.mocap.forward_failed} mocap poses could not be forwarded to the autopilot")
             self.goto(State.DONE, self.result)
             if self.flog:
                 self.flog.close()
@@ -322,6 +324,8 @@ class Node:
         t_end = time.monotonic() + self.o.cfg.flight.takeoff_timeout_s
         while time.monotonic() < t_end:
             p = self.ap.pose()
+            if p is not None and self.flog:
+                self.flog.pose_row(clock.now_s(), self.state.value, self._mode_name(), p)
             if p is not None and abs(p.z_m - alt) < 0.1 and self.ap.mode() == FlightMode.HOLD:
                 return
             await asyncio.sleep(0.1)
@@ -339,7 +343,7 @@ class Node:
         streamed_since = None
         tries = 0
         next_try = 0.0
-        ready_seen_m = 0.0
+        ready_seen_mono_s = 0.0
         clock_checked = False
         while True:
             self.peers.publish(my_ready, cfg.control.law, "ready")
@@ -351,19 +355,19 @@ class Node:
                 start_epoch = max(self.peers.ready[i] for i in team) + cfg.flight.start_delay_s
                 run = self.peers.agree_run(start_epoch)
                 self.event(f"team ready: start at epoch {start_epoch:.3f}, run {run}")
-                ready_seen_m = time.monotonic()
-            if start_epoch is not None and not clock_checked and time.monotonic() - ready_seen_m > 0.5:
+                ready_seen_mono_s = time.monotonic()
+            if start_epoch is not None and not clock_checked and time.monotonic() - ready_seen_mono_s > 0.5:
                 clock_checked = True  # half a second of two-way ready traffic, before offboard
                 self._check_clocks()
             if start_epoch is not None:
                 await self._hover_setpoint()
                 streamed_since = streamed_since or time.monotonic()
-                in_offboard = self.offboard_ack_m is not None
+                in_offboard = self.offboard_ack_mono_s is not None
                 if not in_offboard and time.monotonic() - streamed_since > 1.2 and time.monotonic() >= next_try:
                     tries += 1
                     try:
                         await self.ap.start_offboard()
-                        self.offboard_ack_m = time.monotonic()
+                        self.offboard_ack_mono_s = time.monotonic()
                         self.watchdog.armed = True
                         if not self.watchdog.is_alive():
                             self.watchdog.start()
@@ -373,7 +377,7 @@ class Node:
                             raise Abort("offboard refused by the autopilot") from None
                         next_try = time.monotonic() + 0.5
                 if clock.now_s() >= start_epoch:
-                    if self.offboard_ack_m is None:
+                    if self.offboard_ack_mono_s is None:
                         raise Abort("not in offboard at the start epoch")
                     return start_epoch
             if time.monotonic() > t_end:
@@ -384,7 +388,7 @@ class Node:
         p = self.ap.pose()
         down = self._down(p) if p else 0.0
         await self.ap.send_setpoint(0.0, down, 0.0)
-        self.last_setpoint_m = time.monotonic()
+        self.last_setpoint_mono_s = time.monotonic()
 
     def _down(self, p: Pose) -> float:
         f = self.o.cfg.flight
@@ -408,48 +412,48 @@ class Node:
         held_since: float | None = None  # hovering in place while the pose is stale
         inside = False  # within the arrival radius at the last tick
         prev_xy: tuple[float, float] | None = None  # where the last tick's arrival test stood
-        last_pose_s = float("nan")  # receive time of the pose the last tick used
+        last_pose_mono_s = float("nan")  # receive time of the pose the last tick used
         while True:
-            tick_m = time.monotonic()
+            tick_mono_s = time.monotonic()
             now = clock.now_s()
             if self.watchdog.fired:
                 raise Abort("watchdog fired: the control loop stalled, Hold was commanded")
             self._check_link()
-            mode = self._check_mode(tick_m)
+            mode = self._check_mode(tick_mono_s)
             pose = self.pose()
             if pose is None:
                 raise Abort("pose lost (no pose at all)")
-            age = tick_m - pose.received_s
+            age = tick_mono_s - pose.received_mono_s
             if age > cfg.flight.pose_timeout_s:
-                held_since = held_since or tick_m
-                if tick_m - held_since > cfg.flight.pose_lost_s:
+                held_since = held_since or tick_mono_s
+                if tick_mono_s - held_since > cfg.flight.pose_lost_s:
                     raise Abort(f"pose lost (age {age:.2f} s)")
-                if held_since == tick_m:
+                if held_since == tick_mono_s:
                     self.event(f"pose stale (age {age:.2f} s): hovering in place, the team waits")
                 obs = self._obs(pose.x_m, pose.y_m, pose.theta_rad, now)
                 value, lstate = hold_value(obs, lstate, lcfg, float(istate.lag_s[0]) + period)
                 istate, omega_prev = ident.restart(istate), 0.0
                 vstate = velocity_ident.restart(vstate)
                 await self.ap.send_setpoint(0.0, 0.0, 0.0)
-                self.last_setpoint_m = time.monotonic()
+                self.last_setpoint_mono_s = time.monotonic()
                 self.peers.publish(float(value), cfg.control.law, "fly")
                 next_tick = await _next_tick(next_tick, period)
                 continue
             if held_since is not None:
-                self.event(f"pose back after {tick_m - held_since:.2f} s: resuming")
+                self.event(f"pose back after {tick_mono_s - held_since:.2f} s: resuming")
                 held_since = None
             if self.box is not None and not self.box.contains(pose.x_m, pose.y_m, pose.z_m):
                 raise Abort(f"left the arena at ({pose.x_m:.2f}, {pose.y_m:.2f}, {pose.z_m:.2f})")
-            if tick_m > t_limit:
+            if tick_mono_s > t_limit:
                 raise Abort("no arrival within flight.max_flight_s")
             # carry the pose to now along the measured velocity (age from above)
             x_now, y_now = pose.x_m + pose.vx_m_s * age, pose.y_m + pose.vy_m_s * age
             course = pose.course_rad(0.5 * u.speed_m_s)
-            fresh = pose.received_s != last_pose_s  # a new sample, not the one an earlier tick had
-            last_pose_s = pose.received_s
+            fresh = pose.received_mono_s != last_pose_mono_s  # a new sample, not the one an earlier tick had
+            last_pose_mono_s = pose.received_mono_s
             # The identifiers step one period per tick: a tick far off the period (a stall) is
             # stepped through as whole periods and not scored (its course change spans them all).
-            ratio = 1.0 if last_tick is None else (tick_m - last_tick) / period
+            ratio = 1.0 if last_tick is None else (tick_mono_s - last_tick) / period
             periods, on_time = max(1, round(ratio)), abs(ratio - 1.0) <= 0.25
             if cfg.control.identify:
                 # The course model holds at speed only: accelerating from hover, the course is the
@@ -480,8 +484,8 @@ class Node:
                     vstate, [[pose.vx_m_s, pose.vy_m_s]], [sp], vcfg, fresh and on_time, periods
                 )
             await self.ap.send_setpoint(forward, down, float(omega), left)
-            sent_m = time.monotonic()
-            self.last_setpoint_m = sent_m
+            sent_mono_s = time.monotonic()
+            self.last_setpoint_mono_s = sent_mono_s
             self.peers.publish(float(value), cfg.control.law, "fly")
             r = math.hypot(u.target_x_m - pose.x_m, u.target_y_m - pose.y_m)  # logged with the pose's age
             # The arrival test: the move since the last tick (carried to now) against the disc.
@@ -501,15 +505,15 @@ class Node:
                     getattr(mode, "name", str(mode)),
                     self.state.value,
                     self.peers.table.ages(now),
-                    tick_m - last_tick if last_tick else 0.0,
+                    tick_mono_s - last_tick if last_tick else 0.0,
                     age,
-                    sent_m - pose.received_s,
+                    sent_mono_s - pose.received_mono_s,
                     left,
                     float(istate.lag_s[0]),
                     float(vstate.lag_s[0]),
                     float(istate.dead_s[0]),
                 )
-            last_tick = tick_m
+            last_tick = tick_mono_s
             if self.o.stall_at_s is not None and now - start_epoch > self.o.stall_at_s:
                 self.o.stall_at_s = None
                 self.event(f"fault injection: event loop stalls for {self.o.stall_for_s} s")
@@ -537,12 +541,12 @@ class Node:
             f" ({int(istate.evidence[0])} excited periods); velocity loop lag {float(vstate.lag_s[0]):.3f} s"
         )
 
-    def _check_mode(self, tick_m: float) -> FlightMode | None:
+    def _check_mode(self, tick_mono_s: float) -> FlightMode | None:
         """Offboard as expected, or a pilot took over: then stop commanding at once, never fight."""
         mode = self.ap.mode()
         if mode == FlightMode.OFFBOARD:
             self.offboard_seen = True
-        elif not self.offboard_seen and tick_m - self.offboard_ack_m > 3.0:
+        elif not self.offboard_seen and tick_mono_s - self.offboard_ack_mono_s > 3.0:
             raise Abort("offboard accepted but never reported by the autopilot")
         elif self.offboard_seen:
             self.watchdog.armed = False
@@ -566,6 +570,8 @@ class Node:
             shown = self._mode_name()
             while self.ap.is_armed() and time.monotonic() < t_end:
                 await asyncio.sleep(0.2)
+                if (p := self.ap.pose()) is not None and self.flog:
+                    self.flog.pose_row(clock.now_s(), self.state.value, self._mode_name(), p)
                 if (now := self._mode_name()) != shown:  # PX4's own report (1 Hz heartbeat): Hold, Land
                     self.event(f"flight mode {now}")
                     shown = now

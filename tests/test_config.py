@@ -57,8 +57,11 @@ BAD = [
     ("bool for number", lambda d: d["sim"].__setitem__("dt_s", True), "sim.dt_s"),
     ("unknown graph", lambda d: d["comms"].__setitem__("graph", "star"), "comms.graph"),
     ("bad edge id", lambda d: d["comms"].update(graph="edges", edges=[[1, 7]]), "comms.edges[0]"),
-    ("target at the start", lambda d: d["uav"][0].update(target_x_m=d["uav"][0]["x_m"], target_y_m=d["uav"][0]["y_m"]),
-     "uav[0].target_x_m"),  # fmt: skip
+    (
+        "target at the start",
+        lambda d: d["uav"][0].update(target_x_m=d["uav"][0]["x_m"], target_y_m=d["uav"][0]["y_m"]),
+        "uav[0].target_x_m",
+    ),  # fmt: skip
     ("unknown mocap axes", lambda d: d.__setitem__("mocap", {"axes": "x_up"}), "mocap.axes"),
     ("same mocap body", lambda d: [u.__setitem__("mocap_body", "cf1") for u in d["uav"]], "uav[1].mocap_body"),
 ]
@@ -154,3 +157,23 @@ def test_fuzzed_toml_files_exit_2_with_one_line(tmp_path_factory, junk: str, cut
     if rc == 2:
         lines = err.getvalue().strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith("companion: config error: "), lines
+
+
+def test_each_control_knob_is_defined_once_and_its_readme_row_is_made_from_it() -> None:
+    """[control] is the law's own knobs (LawTuning) plus three; law_config copies them all."""
+    from dataclasses import fields
+
+    from companion.config import Control, knob_table, law_config
+    from companion.core.law import LawTuning
+
+    cfg = from_dict(mutate(lambda d: d["control"].update(unlock_s=2.5, k_theta=40.0)))
+    lc = law_config(cfg)
+    assert all(getattr(lc, f.name) == getattr(cfg.control, f.name) for f in fields(LawTuning))
+    assert lc.unlock_s == 2.5 and lc.k_theta == 40.0  # a knob reaches the law without a copy by hand
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    missing = [row for row in knob_table(Control, "control") if row not in readme]
+    assert not missing, f"README's [control] rows are stale; regenerate with companion.config.knob_table: {missing}"
+    with pytest.raises(ConfigError, match="control.loiter_radius_rho: must be >= 2.2"):
+        from_dict(mutate(lambda d: d["control"].update(loiter_radius_rho=2.0)))
+    with pytest.raises(ConfigError, match="control.k_theta: must be > 0"):
+        from_dict(mutate(lambda d: d["control"].update(k_theta=0.0)))

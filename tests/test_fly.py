@@ -35,7 +35,10 @@ def read_log(path: Path) -> tuple[list[dict], list[str]]:
     rows, events = [], []
     with path.open() as f:
         for row in csv.DictReader(f):
-            (events.append(row["event"]) if row["event"] else rows.append(row))
+            if row["event"]:
+                events.append(row["event"])
+            elif row["state"] == "fly":  # the ticks (takeoff and landing rows are pose only)
+                rows.append(row)
     return rows, events
 
 
@@ -106,6 +109,12 @@ def test_two_companions_fly_table1_set1_and_arrive_together(tmp_path: Path) -> N
         assert left[:25].max() == pytest.approx(15.9, abs=1.5) and abs(left[-1]) < 0.3
         text = (tmp_path / f"uav{u.id}.csv").read_text()
         assert "nan" not in text and "inf" not in text
+        with (tmp_path / f"uav{u.id}.csv").open() as f:
+            every = list(csv.DictReader(f))
+        climb = [float(r["z_m"]) for r in every if r["state"] == "takeoff" and not r["event"]]
+        assert len(climb) >= 5 and climb[-1] - climb[0] > 0.5  # the takeoff is logged, rising
+        landing = [r for r in every if r["state"] == "arrived" and not r["event"] and r["z_m"]]
+        assert landing and float(landing[-1]["z_m"]) < float(landing[0]["z_m"])  # so is the landing
         states = [e for e in events if e.startswith("state")]
         assert [s.split(":")[0] for s in states] == [
             "state connect -> preflight",

@@ -24,10 +24,13 @@ import numpy as np
 
 @dataclass
 class Neighbour:
+    """One neighbour's freshest value. Times are on the caller's clock (the companion: the team's
+    wall clock as epoch seconds; the simulator: its own time), the same as ``now_s``."""
+
     value: float
-    stamp_s: float
+    stamp_s: float  # when the sender sent it
     seq: int
-    received_s: float
+    received_s: float  # when it was accepted
 
 
 @dataclass

@@ -49,7 +49,7 @@ chatters and never arrives. Every crossing of the arrival radius counts as an ar
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 from companion.core.dubins import (
@@ -68,37 +68,61 @@ from companion.core.xp import namespace, wrap_pi
 NEG_INF = float("-inf")
 
 
+def knob(default: Any, doc: str, low: float | None = 0.0, strict: bool = False) -> Any:
+    """A config knob: its default, the line that documents it, and its lower bound (``strict``:
+    the bound itself is refused; ``low=None``: no bound). The one place a knob is described:
+    ``[control]`` takes these fields, its validation and its README table are made from them."""
+    return field(default=default, metadata={"doc": doc, "low": low, "strict": strict})
+
+
 @dataclass(frozen=True)
-class LawConfig:
-    """Tuning of both laws; times in seconds, angles in radians."""
+class LawTuning:
+    """The laws' knobs a mission sets in ``[control]``; times in seconds, angles in radians."""
+
+    k_theta: float = knob(100.0, "heading gain (the robust law caps it at 0.5 / control period)", strict=True)
+    sync_enter_s: float = knob(1e-3, "paper's law: enter synchronised mode below this `T_i^d - T_i`")
+    sync_leave_s: float = knob(0.05, "paper's law: leave it above this (>= `sync_enter_s`)")
+    margin_s: float = knob(0.0, "robust: aim this much before the team deadline")
+    count_tol_s: float = knob(0.25, "robust: a crossing counts when the deadline is this close")
+    ff_ramp_rad: float = knob(0.05, "robust: feed-forward ramp width in bearing", strict=True)
+    side_hyst_rad: float = knob(0.02, "robust: keep the turn side until the bearing exceeds this")
+    region_hyst: float = knob(0.05, "robust: hysteresis of the turning-circle region D, fraction of rho")
+    lock_T_s: float = knob(
+        1.5,
+        "robust: commit to the team deadline once it is this close (0: off), unless late by more than"
+        " `lock_slack_s`, and never before the consensus time (graph diameter x (delay + jitter +"
+        " 2 periods) / (1 - loss)) after first hearing the team",
+    )
+    lock_slack_s: float = knob(0.05, "robust: ... unless late by more than this")
+    home_T_s: float = knob(0.5, "robust: a committed UAV below this T flies the optimal path home")
+    unlock_s: float = knob(1.0, "robust: a commitment this far past its deadline (a miss) is released")
+    gap_tol_s: float = knob(0.05, "robust: arrive up to this early rather than loop past a Schur gap")
+    pose_filter_s: float = knob(0.1, "robust: pose filter time constant (0: off)")
+    raise_deadband_s: float = knob(0.02, "robust: the own epoch raises the team deadline only past this")
+    cliff_rad: float = knob(0.05, "robust: no opening of the bearing this close to the region D")
+    raise_persist_s: float = knob(
+        0.0, "robust: the own epoch must exceed the deadline this long before it raises it (0: at once)"
+    )
+    loiter_radius_rho: float = knob(
+        2.5, "robust: an early UAV holds on a circle of this many rho round its target (>= 2.2)", low=2.2
+    )
+    converge_window_s: float = knob(
+        15.0,
+        "robust: a team deadline that recedes 80 % of this in this long is *not converging*: the flight"
+        " ends (Hold) with the cause",
+    )
+
+
+@dataclass(frozen=True)
+class LawConfig(LawTuning):
+    """Both laws' full configuration: the knobs, and what the mission and the vehicle fix."""
 
     law: str = "robust"
     expect_peers: bool = True  # False for a UAV without neighbours (a team of one)
-    k_theta: float = 100.0
     dt_s: float = 0.0  # control period (0: continuous)
     yaw_lag_s: float = 0.0  # first-order yaw-rate lag the robust law compensates
-    sync_enter_s: float = 1e-3  # paper: enter synchronised mode below this |T^d - T|
-    sync_leave_s: float = 0.05  # paper: leave above this
-    margin_s: float = 0.0  # robust: aim this much before the deadline
-    count_tol_s: float = 0.25  # robust: a crossing counts if the deadline is this close
-    ff_ramp_rad: float = 0.05  # robust: feed-forward ramp width in bearing
-    side_hyst_rad: float = 0.02  # robust: keep the turn side until |phi| exceeds this
-    region_hyst: float = 0.05  # robust: D hysteresis, fraction of rho (0.02 orbits at r = 2 rho under a 0.4 s lag)
-    lock_T_s: float = 1.5  # robust: commit to the deadline when it is this close (0: off)
-    lock_slack_s: float = 0.05  # robust: ... unless late by more than this
-    home_T_s: float = 0.5  # robust: a committed UAV below this T flies the optimal path home
     settle_s: float = 0.0  # robust: no commit until this long after first hearing the team
-    unlock_s: float = 1.0  # robust: a lock this far past its deadline (a miss) is released
-    gap_tol_s: float = 0.05  # robust: arrive up to this early rather than loop past a Schur gap
-    pose_filter_s: float = 0.1  # robust: complementary pose filter time constant (0: off)
-    raise_deadband_s: float = 0.02  # robust: own epoch raises the deadline only past this
-    cliff_rad: float = 0.05  # robust: no opening of the bearing this close to the D boundary
     arrival_radius_m: float = 0.0  # robust: aim to enter the arrival disc (not its centre) on time
-    raise_persist_s: float = (
-        0.0  # robust: the own epoch raises the deadline only after exceeding it this long (0: at once)
-    )
-    loiter_radius_rho: float = 2.5  # robust: an early UAV holds on a circle this many rho round its target
-    converge_window_s: float = 15.0  # robust: a deadline that recedes this much in this long is not converging
 
 
 @dataclass

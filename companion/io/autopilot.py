@@ -72,7 +72,7 @@ class Pose:
     y_m: float
     z_m: float
     theta_rad: float  # yaw (ENU heading of the nose)
-    received_s: float
+    received_mono_s: float  # when it arrived, monotonic clock
     vx_m_s: float = 0.0  # ENU velocity, when the source has it
     vy_m_s: float = 0.0
 
@@ -102,7 +102,7 @@ class Autopilot:
         self.system = None
         self.pos_ned = Latest()
         self._att_stamp_us = -1  # the newest polled ATTITUDE's autopilot stamp, and when it changed
-        self._att_seen_m = -math.inf
+        self._att_seen_mono_s = -math.inf
         self.flight_mode = Latest()
         self.armed = Latest()
         self.landed = Latest()
@@ -143,11 +143,11 @@ class Autopilot:
 
     # ---- state ----------------------------------------------------------------------------
 
-    def _attitude_seen_m(self, stamp_us: int) -> float:
+    def _attitude_seen_mono_s(self, stamp_us: int) -> float:
         """Monotonic time the polled attitude last changed (its autopilot stamp moved)."""
         if stamp_us != self._att_stamp_us:
-            self._att_stamp_us, self._att_seen_m = stamp_us, time.monotonic()
-        return self._att_seen_m
+            self._att_stamp_us, self._att_seen_mono_s = stamp_us, time.monotonic()
+        return self._att_seen_mono_s
 
     def pose(self) -> Pose | None:
         """Newest autopilot pose (LOCAL_POSITION_NED + ATTITUDE yaw), NED -> ENU; call from one thread."""
@@ -157,12 +157,12 @@ class Autopilot:
         e = self._tel.attitude_euler()
         if not math.isfinite(e.yaw_deg):  # MAVSDK's cache before the first attitude message
             return None
-        seen_m = self._attitude_seen_m(e.timestamp_us)
+        seen_mono_s = self._attitude_seen_mono_s(e.timestamp_us)
         pos, vel = p[0].position, p[0].velocity
         x, y, z = ned_to_enu(pos.north_m, pos.east_m, pos.down_m)
         vx, vy, _ = ned_to_enu(vel.north_m_s, vel.east_m_s, vel.down_m_s)
         theta = yaw_ned_to_enu(math.radians(e.yaw_deg))
-        return Pose(x, y, z, theta, min(p[1], seen_m), vx, vy)
+        return Pose(x, y, z, theta, min(p[1], seen_mono_s), vx, vy)
 
     def yaw_rate_enu_rad_s(self, max_age_s: float = 0.2) -> float | None:
         """The nose's measured yaw rate (ENU, counter-clockwise), None if absent or older than ``max_age_s``.
@@ -170,7 +170,7 @@ class Autopilot:
         MAVSDK fills it from ATTITUDE's and ATTITUDE_QUATERNION's body rates (PX4 streams them at
         100 and 50 Hz); it is as fresh as the attitude (the same messages), whose stamp tells.
         """
-        if time.monotonic() - self._attitude_seen_m(self._tel.attitude_euler().timestamp_us) > max_age_s:
+        if time.monotonic() - self._attitude_seen_mono_s(self._tel.attitude_euler().timestamp_us) > max_age_s:
             return None
         r = self._tel.attitude_angular_velocity_body()
         if not math.isfinite(r.yaw_rad_s):

@@ -1,6 +1,7 @@
 """The flight log: its schema, its writer and its readers, in one place (every tool reads it here).
 
-One CSV per UAV: a header, one row per control tick (state ``fly``) and event rows. Columns, in
+One CSV per UAV: a header, one row per control tick (state ``fly``), pose rows while it takes
+off and lands (pose and mode only, every 0.1-0.2 s), and event rows. Columns, in
 order (ENU, SI; clocks named: ``_epoch_s`` is the team's synchronised wall clock as Unix time,
 ``_s`` alone is a duration):
 
@@ -188,6 +189,17 @@ class FlightLog:
             ]
             + [f"{max(ages[j], 0.0):.3f}" if j in ages and math.isfinite(ages[j]) else "" for j in self.neighbours]
         )
+
+    def pose_row(self, t: float, state: str, mode: str, pose) -> None:
+        """A row outside the flight (takeoff, landing): the pose and the mode only, no law."""
+        cells = dict.fromkeys(COLUMNS, "")
+        cells.update(t_epoch_s=f"{t:.4f}", uav=self.uav_id, state=state, flight_mode=mode)
+        cells.update(x_m=f"{pose.x_m:.4f}", y_m=f"{pose.y_m:.4f}", z_m=f"{pose.z_m:.4f}")
+        cells.update(theta_rad=f"{pose.theta_rad:.5f}", target_x_m=f"{self.target[0]:.4f}")
+        cells["target_y_m"] = f"{self.target[1]:.4f}"
+        if self.start_epoch_s is not None:
+            cells["t_flight_s"] = f"{t - self.start_epoch_s:.4f}"
+        self.w.writerow([cells[c] for c in COLUMNS] + [""] * len(self.neighbours))
 
     def event(self, t: float, state: str, text: str, mode: str = "") -> None:
         """An event row; ``mode``: PX4's flight mode then (empty when not known)."""

@@ -46,6 +46,7 @@ class MocapSource:
         self._v = (0.0, 0.0)
         self.rejected: Counter = Counter()
         self.forwarded = 0
+        self.forward_failed = 0  # MAVSDK refused a forward (not a refused pose: not in ``rejected``)
         self._fwd = None
         self._fwd_period = 1.0 / forward_hz if forward_hz > 0 else math.inf
         self._fwd_next = 0.0
@@ -108,7 +109,7 @@ class MocapSource:
             self._fwd.set_vision_position_estimate(est)
             self.forwarded += 1
         except Exception:  # noqa: BLE001 - a failed forward is counted, never fatal
-            self.rejected["forward_failed"] += 1
+            self.forward_failed += 1
 
     def pose(self) -> Pose | None:
         return self.latest

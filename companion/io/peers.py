@@ -141,11 +141,11 @@ class PeerLink:
         changes still goes out the same tick; the repeats keep the neighbours' timeouts and
         the liveliness cross-check fed.
         """
-        now_m = time.monotonic()
+        now_mono_s = time.monotonic()
         said = (float(value), law, state)
-        if said == self._said and now_m - self._said_m < KEEPALIVE_S:
+        if said == self._said and now_mono_s - self._said_m < KEEPALIVE_S:
             return
-        self._said, self._said_m = said, now_m
+        self._said, self._said_m = said, now_mono_s
         self.seq += 1
         ages = None
         if state == "ready":  # what the neighbours need for the two-way clock estimate
@@ -204,15 +204,15 @@ class PeerLink:
             return exc.reason
         if msg.state == "fly" and sender not in self.table.neighbours:
             return None
-        now_m = time.monotonic()
+        now_mono_s = time.monotonic()
         repeat = msg.state == "ready" and msg.boot == self.boots.get(sender)
-        if repeat and now_m - self.verified_m.get(sender, -math.inf) < READY_CHECK_S:
+        if repeat and now_mono_s - self.verified_m.get(sender, -math.inf) < READY_CHECK_S:
             return None  # a repeated ready: one every READY_CHECK_S is verified, the rest say nothing new
         try:
             auth.check(self.creds, sealed, auth.uav_principal(sender))
         except protocol.ProtocolError as exc:
             return exc.reason
-        self.verified_m[sender] = now_m
+        self.verified_m[sender] = now_mono_s
         return msg
 
     def _run_reason(self, msg: protocol.PeerValue, now: float) -> str | None:
