@@ -76,7 +76,7 @@ def shipped_missions() -> list[tuple[str, str]]:
         folder = root.joinpath(sub) if sub else root
         for f in sorted(folder.iterdir(), key=lambda x: x.name):
             if f.name.endswith(".toml"):
-                first = f.read_text().splitlines()[0] if f.read_text() else ""
+                first = next(iter(f.read_text().splitlines()), "")
                 out.append((f"{sub}/{f.name}" if sub else f.name, first.lstrip("# ").strip()))
     return out
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import math
 import subprocess
 import sys
@@ -33,6 +34,19 @@ async def connect(instance: int):
     system = await m.first_autopilot(5.0)
     assert system is not None
     return m, system
+
+
+@contextlib.asynccontextmanager
+async def fake_and_mavsdk(instance: int):
+    """A fake PX4 on ``instance`` and a MAVSDK system connected to it; both stopped after."""
+    fake = FakePX4(FakeConfig(instance=instance, gcs=False))
+    await fake.start()
+    m, system = await connect(instance)
+    try:
+        yield fake, system
+    finally:
+        m.destroy()
+        await fake.stop()
 
 
 async def until(pred, timeout_s: float, step_s: float = 0.05) -> bool:
@@ -136,10 +150,7 @@ def test_offboard_as_px4_grants_it_and_pilot_takeover_is_reported() -> None:
 
 def test_params_over_mavsdk() -> None:
     async def main():
-        fake = FakePX4(FakeConfig(instance=22, gcs=False))
-        await fake.start()
-        m, system = await connect(22)
-        try:
+        async with fake_and_mavsdk(22) as (fake, system):
             par = ParamAsync(system)
             assert await par.get_param_float("COM_OF_LOSS_T") == pytest.approx(1.0)
             assert await par.get_param_int("COM_OBL_RC_ACT") == 0
@@ -149,9 +160,6 @@ def test_params_over_mavsdk() -> None:
             assert fake.params["MIS_TAKEOFF_ALT"].value == pytest.approx(1.5)
             names = {p.name for p in (await par.get_all_params()).int_params}
             assert {"COM_OBL_RC_ACT", "EKF2_EV_CTRL"} <= names
-        finally:
-            m.destroy()
-            await fake.stop()
 
     asyncio.run(main())
 
@@ -188,18 +196,11 @@ def test_parameter_protocol_as_px4_answers_it() -> None:
 
 def test_mavsdk_hears_an_unknown_parameter_as_px4_reports_it() -> None:
     async def main():
-        fake = FakePX4(FakeConfig(instance=39, gcs=False))
-        await fake.start()
-        m, system = await connect(39)
-        try:
-            par = ParamAsync(system)
+        async with fake_and_mavsdk(39) as (fake, system):
             with pytest.raises(Exception) as exc:
-                await par.get_param_float("NO_SUCH_PARAM")
+                await ParamAsync(system).get_param_float("NO_SUCH_PARAM")
             assert fake.counters[f"param_error:{M.MAV_PARAM_ERROR_DOES_NOT_EXIST}"] >= 1
             return str(exc.value)
-        finally:
-            m.destroy()
-            await fake.stop()
 
     assert "DOES_NOT_EXIST" in asyncio.run(main())  # at once, not after MAVSDK's retries time out
 

@@ -190,25 +190,31 @@ class FlightLog:
             + [f"{max(ages[j], 0.0):.3f}" if j in ages and math.isfinite(ages[j]) else "" for j in self.neighbours]
         )
 
+    def _sparse(self, t: float, state: str, mode: str, **cells: object) -> None:
+        """A row with only ``cells`` filled (besides time, UAV, state, mode and flight time)."""
+        row = dict.fromkeys(COLUMNS, "")
+        row.update(t_epoch_s=f"{t:.4f}", uav=self.uav_id, state=state, flight_mode=mode, **cells)
+        if self.start_epoch_s is not None:
+            row["t_flight_s"] = f"{t - self.start_epoch_s:.4f}"
+        self.w.writerow([row[c] for c in COLUMNS] + [""] * len(self.neighbours))
+
     def pose_row(self, t: float, state: str, mode: str, pose) -> None:
         """A row outside the flight (takeoff, landing): the pose and the mode only, no law."""
-        cells = dict.fromkeys(COLUMNS, "")
-        cells.update(t_epoch_s=f"{t:.4f}", uav=self.uav_id, state=state, flight_mode=mode)
-        cells.update(x_m=f"{pose.x_m:.4f}", y_m=f"{pose.y_m:.4f}", z_m=f"{pose.z_m:.4f}")
-        cells.update(theta_rad=f"{pose.theta_rad:.5f}", target_x_m=f"{self.target[0]:.4f}")
-        cells["target_y_m"] = f"{self.target[1]:.4f}"
-        if self.start_epoch_s is not None:
-            cells["t_flight_s"] = f"{t - self.start_epoch_s:.4f}"
-        self.w.writerow([cells[c] for c in COLUMNS] + [""] * len(self.neighbours))
+        self._sparse(
+            t,
+            state,
+            mode,
+            x_m=f"{pose.x_m:.4f}",
+            y_m=f"{pose.y_m:.4f}",
+            z_m=f"{pose.z_m:.4f}",
+            theta_rad=f"{pose.theta_rad:.5f}",
+            target_x_m=f"{self.target[0]:.4f}",
+            target_y_m=f"{self.target[1]:.4f}",
+        )
 
     def event(self, t: float, state: str, text: str, mode: str = "") -> None:
         """An event row; ``mode``: PX4's flight mode then (empty when not known)."""
-        cells = dict.fromkeys(COLUMNS, "")
-        cells.update(t_epoch_s=f"{t:.4f}", uav=self.uav_id, state=state, flight_mode=mode)
-        cells.update(event_code=event_code(text), event=text)
-        if self.start_epoch_s is not None:
-            cells["t_flight_s"] = f"{t - self.start_epoch_s:.4f}"
-        self.w.writerow([cells[c] for c in COLUMNS] + [""] * len(self.neighbours))
+        self._sparse(t, state, mode, event_code=event_code(text), event=text)
         self.f.flush()
 
     def close(self) -> None:
