@@ -24,7 +24,7 @@ chatters and never arrives. Every crossing of the arrival radius counts as an ar
   period of zero-order hold). The law evaluates everything at the pose the UAV will coast to,
   heading theta + tau * omega_actual, with omega_actual from the lag model driven by its own
   commands; its T already includes the lag, so the leader's epoch does not drift.
-- *One continuous law instead of a switch.* omega = sat(omega_ff + k_eff * sigma * (p - p_d)) with
+- *One continuous law instead of a switch.* omega = sat(omega_ff + k_eff * (phi - sigma p_d)) with
   p_d the bearing whose optimal path has exactly the length left to the deadline and a
   feed-forward sigma * wbar * min(1, p_d / ramp) that equals omega* along that path. A UAV that is
   exactly on time flies the optimal path; one that is early opens its bearing; nothing toggles.
@@ -97,6 +97,11 @@ class LawTuning:
     home_T_s: float = knob(0.5, "robust: a committed UAV below this T flies the optimal path home")
     unlock_s: float = knob(1.0, "robust: a commitment this far past its deadline (a miss) is released")
     gap_tol_s: float = knob(0.05, "robust: arrive up to this early rather than loop past a Schur gap")
+    absorb_min_s: float = knob(
+        0.005,
+        "robust: an early UAV starts to lose time only when it is this early, then loses all of it;"
+        " less is the pose's timing noise (the bearing for it is a cube root of the excess length)",
+    )
     pose_filter_s: float = knob(0.1, "robust: pose filter time constant (0: off)")
     raise_deadband_s: float = knob(0.02, "robust: the own epoch raises the team deadline only past this")
     cliff_rad: float = knob(0.05, "robust: no opening of the bearing this close to the region D")
@@ -147,6 +152,7 @@ class LawState:
     """Per-UAV memory of the laws (scalars or arrays)."""
 
     synced: Any = False
+    absorbing: Any = False  # robust: losing time (opened bearing) since the slack passed absorb_min_s
     side: Any = 1.0
     in_d: Any = False
     deadline_s: Any = NEG_INF
@@ -175,6 +181,7 @@ class LawState:
 
         return LawState(
             synced=np.zeros(n, bool),
+            absorbing=np.zeros(n, bool),
             side=np.ones(n),
             in_d=np.zeros(n, bool),
             deadline_s=np.full(n, NEG_INF),
@@ -256,10 +263,11 @@ def robust_step(obs: Obs, neighbour_max: Any, state: LawState, cfg: LawConfig) -
     geo = _feasible(pred, obs, state, cfg, rho, xp)
     team = _team_deadline(pred, geo, obs, neighbour_max, state, cfg, rho, xp)
     com = _commit(pred, geo, team, obs, neighbour_max, state, cfg, xp)
-    omega, p_d = _steer(pred, geo, team, com, obs, state, cfg, rho, xp)
+    omega, p_d, absorbing = _steer(pred, geo, team, com, obs, state, cfg, rho, xp)
     mon = _monitor(team, com, obs, state, cfg, xp)
     new = LawState(
         synced=xp.abs(com["slack"]) < 0.05,
+        absorbing=absorbing,
         side=geo["side"],
         in_d=geo["in_d"],
         deadline_s=team["deadline"],
@@ -448,13 +456,16 @@ def _commit(
 
 def _steer(
     pred: dict, geo: dict, team: dict, com: dict, obs: Obs, state: LawState, cfg: LawConfig, rho: Any, xp: Any
-) -> tuple[Any, Any]:
+) -> tuple[Any, Any, Any]:
     """Stage 5: the bearing p_d whose optimal path is the length left, and the yaw rate to hold it.
 
-    omega = sat(omega_ff + k_eff * sigma * (p - p_d)): the feed-forward equals omega* along the
-    path, the P term opens the bearing of an early UAV. Three bounds:
+    omega = sat(omega_ff + k_eff * (phi - sigma * p_d)): the feed-forward equals omega* along the
+    path, the P term opens the bearing of an early UAV. Four bounds:
 
     - *Committed* UAVs never stretch into the Schur gap and home along the optimal path.
+    - *Only measurable slack is lost*: an early UAV opens its bearing once it is
+      ``absorb_min_s`` early and keeps losing time until it is on time; below that it flies the
+      optimal path (the bearing for a tiny excess length is a cube root: noise-driven chatter).
     - *Cliff guard*: on the low branch near p_b = asin(r / 2 rho) the bearing never opens
       further (the target would drop inside the turning circle: a forced loop).
     - *Holding pattern*: an early UAV loses time on a circle of ``loiter_radius_rho`` rho round
@@ -467,8 +478,15 @@ def _steer(
     locked_prev = team["locked_prev"]
     need = v * (com["use"] - now - pred["horizon"] - cfg.margin_s) + cfg.arrival_radius_m
     need = xp.where(xp.logical_and(locked_prev, near), xp.minimum(need, geo["gap_lo"]), need)
+    # Losing time starts only for slack above the pose's timing noise, and then goes on until the
+    # UAV is on time: the bearing for an excess e is ~ e^(1/3), so +-1 mm of jitter about zero
+    # (1-2 ms at these speeds) swung p_d between 0 and 0.05-0.08 rad, the yaw rate between 0 and
+    # -wbar, tick after tick, on every UAV flying its optimal path (SITL).
+    early_s = (need - geo["length"]) / v
+    absorbing = xp.where(state.absorbing, early_s > 0.0, early_s > cfg.absorb_min_s)
     homing = xp.logical_and(locked_prev, geo["length"] / v < cfg.home_T_s)
-    need = xp.where(homing, xp.minimum(need, geo["length"]), need)
+    optimal = xp.logical_or(homing, xp.logical_not(absorbing))
+    need = xp.where(optimal, xp.minimum(need, geo["length"]), need)
     l_pi = path_length(r, PI + 0.0 * r, rho)
     p_d = bearing_for_length(r, need, rho, state.p_guess, l_pi_m=l_pi)
     p_b = xp.arcsin(xp.clip(r / (2.0 * rho), 0.0, 1.0))
@@ -482,8 +500,12 @@ def _steer(
     ramp = xp.clip(p_d / cfg.ff_ramp_rad, 0.0, 1.0)
     omega_ff = xp.where(reachable, side * wbar * ramp, 0.0)
     k_eff = cfg.k_theta if dt <= 0.0 else min(cfg.k_theta, 0.5 / dt)
-    omega_p = xp.clip(omega_ff + k_eff * side * (p - p_d), -wbar, wbar)
-    return xp.where(geo["in_d"], -side * wbar, omega_p), p_d
+    # The error is signed: the UAV aims at the bearing side * p_d. Written as side * (|phi| - p_d)
+    # it has the wrong sign whenever phi is on the other side of a side kept by the hysteresis:
+    # positive feedback until phi leaves the band, then a flip (SITL: +-0.7 rad/s bursts on
+    # straight legs every second). Outside the band both forms are the same.
+    omega_p = xp.clip(omega_ff + k_eff * wrap_pi(geo["phi"] - side * p_d, xp), -wbar, wbar)
+    return xp.where(geo["in_d"], -side * wbar, omega_p), p_d, absorbing
 
 
 def _monitor(team: dict, com: dict, obs: Obs, state: LawState, cfg: LawConfig, xp: Any) -> dict:
