@@ -35,15 +35,16 @@ import logging
 import math
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from enum import StrEnum
 
+import numpy as np
 from mavsdk.asyncio.plugins.telemetry import FlightMode
 
 from companion import clock
 from companion.auth import uav_principal
-from companion.config import MissionConfig, ident_config, law_config, velocity_ident_config
-from companion.core import ident, velocity_ident
+from companion.config import ConfigError, MissionConfig, cbf_config, ident_config, law_config, velocity_ident_config
+from companion.core import cbf, ident, velocity_ident
 from companion.core.law import LawState, Obs, hold_value, receding_cause, step
 from companion.core.metrics import pass_distance_m
 from companion.core.setpoint import body_to_world, body_velocity
@@ -54,6 +55,8 @@ from companion.io.peers import PeerLink
 from companion.io.zenoh_link import ZenohSettings
 
 log = logging.getLogger("companion.node")
+
+TRAFFIC_FORGET_S = 3.0  # a member's position this old is no prediction to fly by: forgotten
 
 
 class State(StrEnum):
@@ -128,6 +131,11 @@ class Node:
     def __init__(self, opts: NodeOptions) -> None:
         self.o = opts
         cfg = opts.cfg
+        if cfg.avoidance.enabled and cfg.avoidance.method != "cbf":
+            raise ConfigError(
+                f'avoidance.method = "{cfg.avoidance.method}" is the paper\'s rule, for `companion sim`;'
+                ' in flight set avoidance.method = "cbf" (or avoidance.enabled = false)'
+            )
         self.idx = cfg.index_of(opts.uav_id)
         self.uav = cfg.uavs[self.idx]
         self.ap = Autopilot()
@@ -148,7 +156,12 @@ class Node:
             edges,
             (k.shim_delay_s, k.shim_jitter_s, k.shim_loss),
             creds=self.creds,
+            hear_traffic=cfg.avoidance.enabled,
         )
+        self.ccfg = cbf_config(cfg) if cfg.avoidance.enabled else None
+        self.avoiding_since: float | None = None  # epoch the filter took over the yaw rate (None: not now)
+        self.avoid_ticks = 0  # ticks on which the filter changed the law's rate
+        self.avoid_infeasible = 0  # ... and on which no rate met every constraint
         self.state = State.CONNECT
         target = (self.uav.target_x_m, self.uav.target_y_m, self.uav.speed_m_s, self.uav.max_yaw_rate_rad_s)
         self.flog = (
@@ -466,6 +479,9 @@ class Node:
                 self.event(self.peers.events.pop(0)[1])
             nmax = self.peers.neighbour_max(now)
             omega, value, lstate, counts = step(obs, nmax, lstate, lcfg)
+            if self.ccfg is not None:
+                omega = self._avoid(float(omega), x_now, y_now, course, now)
+                lstate = replace(lstate, omega_cmd=omega)  # the law's model follows what was sent
             omega_prev = float(omega)
             if now - start_epoch >= next_ident_log:
                 next_ident_log += 5.0
@@ -486,7 +502,7 @@ class Node:
             await self.ap.send_setpoint(forward, down, float(omega), left)
             sent_mono_s = time.monotonic()
             self.last_setpoint_mono_s = sent_mono_s
-            self.peers.publish(float(value), cfg.control.law, "fly")
+            self.peers.publish(float(value), cfg.control.law, "fly", (x_now, y_now, pose.vx_m_s, pose.vy_m_s))
             r = math.hypot(u.target_x_m - pose.x_m, u.target_y_m - pose.y_m)  # logged with the pose's age
             # The arrival test: the move since the last tick (carried to now) against the disc.
             x0, y0 = prev_xy if prev_xy is not None else (x_now, y_now)
@@ -526,6 +542,61 @@ class Node:
             inside = r_now <= radius
             next_tick = await _next_tick(next_tick, period)
 
+    def _avoid(self, omega: float, x_m: float, y_m: float, course_rad: float, now_s: float) -> float:
+        """The law's rate through the barrier filter (companion.core.cbf, the simulator's function),
+        against every member's said position carried to now along its said velocity.
+
+        A member that flies is predicted along its velocity, with its age (older than the
+        filter's ``stale_after_s`` it takes no share and the margin widens); one that arrived
+        holds its position (age 0, an obstacle that does not move); one that withdrew (pilot,
+        abort) is an obstacle of growing margin until its position is ``TRAFFIC_FORGET_S`` old.
+        """
+        u = self.uav
+        rows = []
+        for uid, t in self.peers.traffic.items():
+            age = max(0.0, now_s - t.stamp_s)
+            if uid == self.o.uav_id or age > TRAFFIC_FORGET_S:
+                continue
+            flying = t.state == "fly"
+            k = age if flying else 0.0
+            vx, vy = (t.vx_m_s, t.vy_m_s) if flying else (0.0, 0.0)
+            rows.append((uid, t.x_m + vx * k, t.y_m + vy * k, vx, vy, flying, 0.0 if t.state == "arrived" else age))
+        if not rows:
+            return omega
+        _, ox, oy, ovx, ovy, coop, ages = (np.asarray([r[c] for r in rows])[None, :] for c in range(7))
+        w, active, infeasible = cbf.filter_rate(
+            np.array([omega]),
+            np.array([x_m]),
+            np.array([y_m]),
+            np.array([course_rad]),
+            np.array([u.speed_m_s]),
+            np.array([u.max_yaw_rate_rad_s]),
+            ox.astype(float),
+            oy.astype(float),
+            ovx.astype(float),
+            ovy.astype(float),
+            np.ones(ox.shape, bool),
+            coop.astype(bool),
+            ages.astype(float),
+            self.o.cfg.avoidance.disk_radius_m,
+            self.ccfg,
+        )
+        d = np.hypot(ox - x_m, oy - y_m)[0]
+        nearest = int(np.argmin(d))
+        if bool(active[0]):
+            self.avoid_ticks += 1
+            self.avoid_infeasible += int(bool(infeasible[0]))
+            if self.avoiding_since is None:
+                self.avoiding_since = now_s
+                self.event(
+                    f"avoidance: steering clear (nearest UAV {rows[nearest][0]} at {d[nearest]:.2f} m)"
+                    + (", no rate meets every constraint" if bool(infeasible[0]) else "")
+                )
+        elif self.avoiding_since is not None:
+            self.event(f"avoidance: clear after {now_s - self.avoiding_since:.2f} s (nearest at {d[nearest]:.2f} m)")
+            self.avoiding_since = None
+        return float(w[0])
+
     def _obs(
         self, x_m: float, y_m: float, theta_rad: float, now_s: float, lag_s: float | None = None, dead_s: float = 0.0
     ) -> Obs:
@@ -560,7 +631,9 @@ class Node:
 
     async def _finish_arrived(self) -> None:
         self.watchdog.armed = False
-        self.peers.publish(0.0, self.o.cfg.control.law, "arrived")
+        p = self.pose()
+        # where it now holds: an obstacle for whoever is still flying (companion.core.cbf)
+        self.peers.publish(0.0, self.o.cfg.control.law, "arrived", (p.x_m, p.y_m, 0.0, 0.0) if p else None)
         await self.ap.action.hold()
         self.event("after the arrival: Hold commanded")
         if self.o.cfg.flight.land_on_arrival:

@@ -18,7 +18,9 @@ A schema-1 payload (bare JSON, unsigned) is refused as ``schema_v1``.
 Body fields common to both payloads: ``v`` (2), ``team`` (the key table's fingerprint, "" when
 unauthenticated), ``boot`` (random per process: tells a restarted or stale process from the
 live one), ``id``, ``seq``, ``t`` (wall-clock stamp, s). Peer messages add ``run`` (the run
-agreed at the start, "" before it), ``val``, ``law``, ``st`` and optionally ``ages``.
+agreed at the start, "" before it), ``val``, ``law``, ``st`` and optionally ``ages`` and ``pv``
+(the sender's position and velocity at ``t``, world ENU ``[x_m, y_m, vx_m_s, vy_m_s]``: what
+collision avoidance needs of the traffic).
 
 Decoding checks everything and raises :class:`ProtocolError` with a short reason (counted by the
 receiver, never fatal). Whether a signature is good is :mod:`companion.auth`'s business.
@@ -96,6 +98,9 @@ class PeerValue:
     ages: dict[int, float] | None = None
     boot: str = ""  # the sender process's random id, fixed for its life
     run: str = ""  # the run agreed at the start ("" before it): another run's messages are refused
+    # Optional: the sender's position and velocity at stamp_s, world ENU (x_m, y_m, vx_m_s, vy_m_s)
+    # for the neighbours' collision avoidance (companion.core.cbf).
+    pv: tuple[float, float, float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -231,7 +236,29 @@ def encode_peer(p: PeerValue, mission: str, sign: Signer | None = None, team: st
     }
     if p.ages:
         obj["ages"] = {str(k): round(v, 5) for k, v in sorted(p.ages.items())[:MAX_AGES]}
+    if p.pv is not None:
+        obj["pv"] = [round(float(z), 4) for z in p.pv]
     return seal(key(mission, "peer", p.uav_id), obj, sign)
+
+
+MAX_POSITION_M = 1e5  # |x|, |y| of a plausible position in the mission frame
+MAX_SPEED_M_S = 100.0  # |v| of a plausible multicopter
+
+
+def _pv(o: dict) -> tuple[float, float, float, float] | None:
+    raw = o.get("pv")
+    if raw is None:
+        return None
+    if not isinstance(raw, list) or len(raw) != 4:
+        raise ProtocolError("schema")
+    if any(isinstance(z, bool) or not isinstance(z, (int, float)) for z in raw):
+        raise ProtocolError("schema")
+    if not all(math.isfinite(z) for z in raw):
+        raise ProtocolError("non_finite")
+    x, y, vx, vy = (float(z) for z in raw)
+    if max(abs(x), abs(y)) > MAX_POSITION_M or math.hypot(vx, vy) > MAX_SPEED_M_S:
+        raise ProtocolError("implausible")
+    return (x, y, vx, vy)
 
 
 def _ages(o: dict) -> dict[int, float] | None:
@@ -265,6 +292,7 @@ def peer_from(sealed: Sealed, key_id: int | None = None) -> PeerValue:
         _ages(o),
         _str(o, "boot"),
         _str(o, "run"),
+        _pv(o),
     )
     if key_id is not None and p.uav_id != key_id:
         raise ProtocolError("sender_mismatch")

@@ -19,7 +19,7 @@ broadcasting; its neighbours forget it after the peer timeout. The run ends when
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -190,6 +190,8 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
                 omega = np.where(trig, wbar, omega)
             elif av.enabled:
                 omega = _safe_rate(omega, xm, ym, thm, plant, v_cmd, wbar, active, av.disk_radius_m, ccfg, cbf_reach)
+            if av.enabled:  # the law's model of the vehicle follows the rate that was sent
+                new_state = replace(new_state, omega_cmd=omega)
             # Arrived UAVs keep their memory and their last broadcast, and stop commanding.
             state = _merge(state, new_state, active)
             receding = active & (np.broadcast_to(state.receding_s, (n,)) > 0)

@@ -31,6 +31,7 @@ from companion.io.keys import make_team
 from companion.io.plots import plot_flight_logs
 from companion.report import flags
 from sitl.fake_px4 import FakeConfig
+from sitl.kinematic import Separation
 from sitl.progress import ProgressView, read_progress
 
 CONTROL_PORT_BASE = 14620  # fake instance i takes fault commands on UDP 127.0.0.1:14620+i
@@ -340,6 +341,27 @@ def first_entry(data: list[dict], radius_m: float) -> tuple[np.ndarray, np.ndarr
     return t_arr, dist
 
 
+SEPARATION_DT_S = 0.01  # the logged poses (50 Hz) interpolated onto this grid for the separation
+
+
+def separation(data: list[dict], safe_m: float) -> Separation:
+    """How close the UAVs came, from their logs: every pose interpolated onto one time grid.
+
+    The grid spans the first to the last logged tick of anyone; before its own first tick a
+    UAV is where it started, after its last one where it stopped (hovering, then Hold), which is
+    what ``np.interp`` holds at the ends. Each pose at its measurement time (tick - pose age).
+    """
+    sep = Separation(safe_m)
+    t_meas = [d["t_epoch_s"] - d["pose_age_s"] for d in data]
+    t0 = min(float(t[0]) for t in t_meas)
+    t1 = max(float(t[-1]) for t in t_meas)
+    for t in np.arange(t0, t1 + SEPARATION_DT_S, SEPARATION_DT_S):
+        x = np.array([np.interp(t, tm, d["x_m"]) for tm, d in zip(t_meas, data, strict=True)])
+        y = np.array([np.interp(t, tm, d["y_m"]) for tm, d in zip(t_meas, data, strict=True)])
+        sep.update(float(t - t0), x, y)
+    return sep
+
+
 def summarise(cfg: MissionConfig, logs: list[Path], out: Path, uavs: list | None = None) -> dict:
     """The same metrics as the kinematic simulator, from the flight logs (true = logged pose).
 
@@ -389,6 +411,12 @@ def summarise(cfg: MissionConfig, logs: list[Path], out: Path, uavs: list | None
             for i, u in enumerate(team)
         ],
     }
+    sep = separation(data, 2.0 * cfg.avoidance.disk_radius_m)
+    summary.update(sep.summary(len(data)))
+    summary["safe_separation_m"] = sep.safe_m
+    if cfg.avoidance.enabled and sep.pairs:  # avoidance promised 2 r_c: a pair that came closer fails
+        summary["ok"] = False
+        summary["cause"] = f"{sep.pairs} pairs closer than 2 r_c = {sep.safe_m:g} m"
     summary["timing"] = timing(cfg, logs)
     summary["spread_tolerance_s"] = cfg.mission.spread_tolerance_s
     summary["rejected"] = rejected_by_uav(cfg, out)
@@ -407,6 +435,9 @@ def report_md(s: dict) -> str:
         f"- first arrival t* = {s['t_first_s']:.3f} s, last {s['t_last_s']:.3f} s",
         f"- max T_i(0) = {s['max_T0_s']:.3f} s, lower bound {s['lower_bound_s']:.3f} s, ratio {s['ratio']:.4f}",
         f"- spread at t*: {s['spread_m']:.4f} m, {s['spread_s']:.4f} s -> {'OK' if s['ok'] else 'NOT OK'}",
+        f"- closest two UAVs: {'-' if s['min_separation_m'] is None else format(s['min_separation_m'], '.3f')} m"
+        f" apart; pairs closer than 2 r_c ="
+        f" {s['safe_separation_m']:g} m: {s['pairs_closer_than_2rc']}",
         *(f"- **flag**: {x}" for x in s.get("flags", [])),
         "",
         "| UAV | T_i(0) [s] | arrival [s] | distance at t* [m] |",

@@ -132,6 +132,33 @@ def test_peer_link_logs_a_silent_neighbour_once_and_bounds_values() -> None:
     assert [e for _, e in link.events] == ["peer 2 silent for 2.0 s: left the consensus"]
 
 
+def test_peer_link_keeps_every_members_said_position_for_avoidance() -> None:
+    """Traffic: any member's position (not only a neighbour's), the newest by sequence; a
+    message that fails the checks (here: not in the team) adds nothing."""
+    import time
+
+    from companion import protocol
+    from companion.io.peers import PeerLink
+    from companion.io.zenoh_link import ZenohSettings
+
+    link = PeerLink("m", 1, [1, 2, 3], [2], ZenohSettings(), 1.0, 60.0, hear_traffic=True)
+    t = time.time()
+
+    def say(uid: int, seq: int, pv: tuple, state: str = "fly") -> None:
+        msg = protocol.PeerValue(uid, seq, t + 0.01 * seq, t, "robust", state, pv=pv)
+        link._on_peer(protocol.key("m", "peer", uid), protocol.encode_peer(msg, "m"))
+
+    say(3, 1, (1.0, 2.0, 0.5, 0.0))  # not a neighbour, but it can still fly into us
+    say(3, 3, (1.2, 2.0, 0.5, 0.0))
+    say(3, 2, (9.0, 9.0, 0.0, 0.0))  # older: reordered on the way, not taken
+    say(9, 1, (0.0, 0.0, 0.0, 0.0))  # not in the team
+    say(2, 1, (4.0, 0.0, 0.0, 0.0), state="arrived")
+    assert sorted(link.traffic) == [2, 3]
+    assert (link.traffic[3].x_m, link.traffic[3].seq) == (1.2, 3)
+    assert link.traffic[2].state == "arrived"
+    assert 3 not in link.table.entries  # its value still counts for nothing here
+
+
 def test_crossing_time_interpolates_the_entry_into_the_disc() -> None:
     from companion.core.metrics import crossing_time
 

@@ -237,7 +237,9 @@ def test_fly_on_the_bridges_mock_poses_arms_and_forwards_them(tmp_path: Path) ->
         task = asyncio.create_task(node.run())
         try:
             end = time.monotonic() + 40
-            while not fake.armed and time.monotonic() < end and not task.done():
+            # until the companion itself says armed (the fake's flag is set before MAVSDK's ack
+            # reaches the companion: stopping at the flag cancelled it between the two)
+            while "state arm -> takeoff: armed" not in node.events and time.monotonic() < end and not task.done():
                 await asyncio.sleep(0.1)
         finally:
             task.cancel()
@@ -250,6 +252,6 @@ def test_fly_on_the_bridges_mock_poses_arms_and_forwards_them(tmp_path: Path) ->
         return node, fake, bridge
 
     node, fake, bridge = asyncio.run(main())
-    assert any("armed" in e for e in node.events), node.events[-5:]
+    assert "state arm -> takeoff: armed" in node.events and fake.armed, node.events[-5:]
     assert bridge.published["uav1"] > 50 and node.mocap.rejected == {}
     assert node.mocap.forwarded > 10 and fake.counters.get("rejected:vision_nan", 0) == 0

@@ -183,3 +183,26 @@ def test_sitl_fake_flies_a_plant_the_companion_was_not_told_and_it_identifies_it
         course, velocity = found[-1]
         assert 0.28 <= course <= 0.42, (uid, found)  # within 20 % of what the fake flies, not the belief
         assert 0.24 <= velocity <= 0.36, (uid, found)
+
+
+def test_two_companions_head_on_pass_apart_on_each_others_said_positions(tmp_path: Path) -> None:
+    """headon2: two UAVs on one line, nose to nose. Each companion hears the other's position and
+    velocity in its signed peer messages and runs the barrier filter (core/cbf.py) on them: both
+    turn right, pass at least 2 r_c apart and still arrive together. Without avoidance (the same
+    mission in the simulator) they would fly through each other."""
+    from companion.config import load
+    from sitl.kinematic import run
+
+    src = ROOT / "mission_configs" / "sitl" / "headon2.toml"
+    blind = run(load(src, ["avoidance.enabled=false"]), record=False).summary
+    assert blind["min_separation_m"] < 0.2  # the test would catch a filter that does nothing
+    cfg = tmp_path / "headon2.toml"
+    cfg.write_text(src.read_text())
+    (s,) = replay_json(str(cfg), "--out", str(tmp_path), timeout_s=240)
+    assert s["arrived"] == 2 and s["ok"], s
+    assert s["min_separation_m"] >= s["safe_separation_m"] == 1.0, s
+    assert s["pairs_closer_than_2rc"] == 0 and s["spread_s"] <= 0.05, s
+    for uid in (1, 2):
+        text = (tmp_path / "headon2" / f"uav{uid}.csv").read_text()
+        assert "avoidance: steering clear" in text and "avoidance: clear after" in text
+    assert "closest two UAVs" in (tmp_path / "headon2" / "report.md").read_text()

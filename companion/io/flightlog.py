@@ -91,6 +91,7 @@ EVENT_CODES: tuple[tuple[str, str], ...] = (
     ("flight mode ", "mode"),  # PX4's mode changed (after the arrival: Hold, Land)
     ("warning", "warning"),
     ("not converging", "not_converging"),
+    ("avoidance", "avoidance"),  # the barrier filter took over the yaw rate, or let it go
 )
 WARNING_CODES = frozenset({"pose_stale", "pose_lost", "warning", "not_converging", "fault", "clock"})
 

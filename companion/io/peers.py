@@ -28,7 +28,7 @@ import random
 import secrets
 import time
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from companion import auth, clock, protocol
 from companion.core.consensus import NeighbourTable
@@ -37,6 +37,22 @@ from companion.io.zenoh_link import ZenohSettings, open_session, subscribe_to_lo
 log = logging.getLogger("companion.peers")
 
 READY_CHECK_S = 0.1  # of a member's repeated ready messages, one per this is verified (start-up CPU)
+
+
+@dataclass(frozen=True)
+class Traffic:
+    """A member's position and velocity as it said them (world ENU, at ``stamp_s``, epoch)."""
+
+    x_m: float
+    y_m: float
+    vx_m_s: float
+    vy_m_s: float
+    stamp_s: float
+    seq: int
+    state: str  # "fly": it runs the same avoidance now; anything else: an obstacle that does not
+    boot: str
+
+
 KEEPALIVE_S = 0.1  # a value that has not changed is said again this often; a change goes out at once
 ALIVE_CONFIRM_S = 2.5 * KEEPALIVE_S  # a lost liveliness token withdraws a member silent this long
 
@@ -65,6 +81,10 @@ class PeerLink:
     boots: dict[int, str] = field(default_factory=dict)  # uav id -> the boot id it announced ready with
     heard_s: dict[int, float] = field(default_factory=dict)  # uav id -> last authenticated message [epoch s]
     conflicts: dict[int, set[str]] = field(default_factory=dict)  # two live processes claim one UAV
+    # Collision avoidance: every member's said position, not only the neighbours' (whoever is
+    # near matters, not who is on the graph). Off: from the start only the neighbours are heard.
+    hear_traffic: bool = False
+    traffic: dict[int, Traffic] = field(default_factory=dict)  # uav id -> its last said position
 
     def __post_init__(self) -> None:
         self.table = NeighbourTable(frozenset(self.neighbours), self.timeout_s)
@@ -116,7 +136,7 @@ class PeerLink:
         senders' fan-out cut by as much). The new subscriptions come first, so nothing said by
         a neighbour falls in a gap; a message heard twice meanwhile is a ready one, idempotent.
         """
-        if self.session is None:
+        if self.session is None or self.hear_traffic:
             return
         narrow = [self._subscribe(n) for n in sorted(self.table.neighbours)]
         for sub in self.subs:
@@ -132,14 +152,15 @@ class PeerLink:
                 pass
             self.session = None
 
-    def publish(self, value: float, law: str, state: str) -> None:
+    def publish(self, value: float, law: str, state: str, pv: tuple[float, float, float, float] | None = None) -> None:
         """Say ``value`` in ``state``: at once if it changed, else once per ``KEEPALIVE_S``.
 
         The robust law's value is the team deadline, an epoch that changes only when someone
         raises it: said at every tick it cost each receiver a signature check (0.1 ms here) and
         each sender a signature and a send for nothing (ten UAVs on two cores starved). What
         changes still goes out the same tick; the repeats keep the neighbours' timeouts and
-        the liveliness cross-check fed.
+        the liveliness cross-check fed. ``pv`` (position and velocity now, world ENU) rides
+        along: at 10 Hz, carried along its velocity by the receiver, it is within millimetres.
         """
         now_mono_s = time.monotonic()
         said = (float(value), law, state)
@@ -151,7 +172,7 @@ class PeerLink:
         if state == "ready":  # what the neighbours need for the two-way clock estimate
             ages = {u: a for u, a in self.clock_age_min.items() if u in self.table.neighbours} or None
         msg = protocol.PeerValue(
-            self.uav_id, self.seq, clock.now_s(), float(value), law, state, ages, self.boot, self.run
+            self.uav_id, self.seq, clock.now_s(), float(value), law, state, ages, self.boot, self.run, pv
         )
         self.pub.put(protocol.encode_peer(msg, self.mission, self.creds.sign, self.creds.team_id))
 
@@ -185,8 +206,9 @@ class PeerLink:
         """Parse and authenticate (on Zenoh's thread): the message, a rejection reason, or None.
 
         None: nothing for us (our own echo; a non-neighbour's flight value, which changes
-        nothing here and so costs no signature check). Everything else is verified before it
-        can touch the table, the readiness or the withdrawals.
+        nothing here and so costs no signature check; with avoidance on its position does).
+        Everything else is verified before it can touch the table, the readiness or the
+        withdrawals.
         """
         try:
             sender = protocol.id_from_key(key)
@@ -196,14 +218,14 @@ class PeerLink:
             return None
         if sender not in self.team_set:
             return "not_in_team"
-        if self.run and sender not in self.table.neighbours:
+        if self.run and sender not in self.table.neighbours and not self.hear_traffic:
             return None  # in flight a non-neighbour changes nothing here: not even parsed
         try:
             msg, sealed = protocol.decode_peer(data, key)
         except protocol.ProtocolError as exc:
             return exc.reason
-        if msg.state == "fly" and sender not in self.table.neighbours:
-            return None
+        if msg.state == "fly" and sender not in self.table.neighbours and not (self.hear_traffic and msg.pv):
+            return None  # (with avoidance on, a flying member's position matters: verified like the rest)
         now_mono_s = time.monotonic()
         repeat = msg.state == "ready" and msg.boot == self.boots.get(sender)
         if repeat and now_mono_s - self.verified_m.get(sender, -math.inf) < READY_CHECK_S:
@@ -266,6 +288,13 @@ class PeerLink:
             self.ready[sender] = msg.value
         prev = self.states.get(sender)
         self.states[sender] = msg.state
+        if msg.pv is not None:
+            seen = self.traffic.get(sender)
+            newer = msg.seq > seen.seq if seen is not None and msg.boot == seen.boot else True
+            if seen is None or (newer and msg.stamp_s > seen.stamp_s):
+                self.traffic[sender] = Traffic(*msg.pv, msg.stamp_s, msg.seq, msg.state, msg.boot)
+        elif sender in self.traffic and self.traffic[sender].state != msg.state:  # e.g. withdrew: no longer avoids
+            self.traffic[sender] = replace(self.traffic[sender], state=msg.state)
         if msg.state == "withdrawn":
             if prev != "withdrawn" and sender in self.table.neighbours:
                 self.table.withdraw(sender)
