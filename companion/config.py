@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 import tomllib
-from dataclasses import dataclass, field, fields, replace
+from dataclasses import MISSING, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -34,12 +34,17 @@ class ConfigError(ValueError):
     """A mission config problem, one line, naming the field."""
 
 
+def doc(default: Any, text: str) -> Any:
+    """A config key's default and the line that documents it (README's table is made from it)."""
+    return knob(default, text, low=None)
+
+
 @dataclass(frozen=True)
 class Mission:
-    name: str = "mission"
-    altitude_m: float = 1.0
-    arrival_radius_m: float = 0.05
-    spread_tolerance_s: float = 0.1
+    name: str = doc("mission", "label in reports and the Zenoh keys")
+    altitude_m: float = doc(1.0, "flight altitude (SITL and flight)")
+    arrival_radius_m: float = doc(0.05, "R: a UAV within R of its target has arrived")
+    spread_tolerance_s: float = doc(0.1, "`ok` needs `spread_s` at most this")
 
 
 @dataclass(frozen=True)
@@ -56,21 +61,23 @@ class Control(LawTuning):
 
 @dataclass(frozen=True)
 class Comms:
-    graph: str = "ring"
-    edges: tuple[tuple[int, int], ...] = ()
-    delay_s: float = 0.0
-    jitter_s: float = 0.0
-    loss: float = 0.0
-    peer_timeout_s: float = 1.0
-    max_plausible_s: float = 600.0  # no peer can make the team wait longer than this
-    # Message authentication (companion.auth): "ed25519" signs and verifies every peer and mocap
-    # message with the team's keys; "none" flies unauthenticated (and says so in the log).
-    auth: str = "ed25519"
-    keys_dir: str = ""  # the team's key directory (companion keys), relative to this file; --keys wins
-    # Fault shim (SITL and tests only): inbound peer messages delayed, jittered, lost.
-    shim_delay_s: float = 0.0
-    shim_jitter_s: float = 0.0
-    shim_loss: float = 0.0
+    """Who talks to whom, how the messages are authenticated (companion.auth), and the
+    simulated links (the simulator) or the fault shim (``companion fly``'s peer adapter)."""
+
+    graph: str = doc("ring", "`ring`, `chain`, `complete` or `edges`")
+    edges: tuple[tuple[int, int], ...] = doc((), 'with `graph = "edges"`: `[[id, id], ...]` (undirected)')
+    delay_s: float = doc(0.0, "simulator: per-link delay")
+    jitter_s: float = doc(0.0, "simulator: extra uniform delay")
+    loss: float = doc(0.0, "simulator: drop probability")
+    peer_timeout_s: float = doc(1.0, "a neighbour silent this long leaves the max")
+    max_plausible_s: float = doc(600.0, "no peer can make the team wait longer")
+    auth: str = doc("ed25519", 'sign and verify every peer and mocap message; `"none"`: unsigned (says so in the log)')
+    keys_dir: str = doc(
+        "", "the team's key directory (`companion keys`), relative to the mission file; `fly --keys` wins"
+    )
+    shim_delay_s: float = doc(0.0, "fault injection in `fly`'s peer adapter (SITL, tests): inbound delay")
+    shim_jitter_s: float = doc(0.0, "... uniform jitter on top")
+    shim_loss: float = doc(0.0, "... loss probability")
 
 
 @dataclass(frozen=True)
@@ -84,9 +91,11 @@ class Vehicle:
     so the course lag the prior stands for is the yaw loop's.
     """
 
-    yaw_rate_lag_s: float | None = None
-    velocity_lag_s: float | None = None
-    dead_time_s: float | None = None
+    yaw_rate_lag_s: float | None = doc(
+        None, "the team's *belief* (optional): the prior of the course identification; unset: 0.3 s"
+    )
+    velocity_lag_s: float | None = doc(None, "belief: the velocity loop's lag (the setpoint's lead starts from it)")
+    dead_time_s: float | None = doc(None, "belief: the course response's dead time")
 
     def velocity_prior_s(self) -> float:
         """The velocity-loop lag the identification (and the setpoint's lead) starts from."""
@@ -115,62 +124,66 @@ class Plant:
     both; noise is what the pose measurement adds.
     """
 
-    model: str = "first_order"
-    yaw_rate_lag_s: float = 0.2
-    velocity_lag_s: float = 0.2  # first_order only
-    vel_p_1_s: float = 1.8  # px4: MPC_XY_VEL_P_ACC
-    vel_i_1_s2: float = 0.4  # px4: MPC_XY_VEL_I_ACC
-    vel_d: float = 0.2  # px4: MPC_XY_VEL_D_ACC
-    acc_max_m_s2: float = 3.0  # px4: MPC_ACC_HOR
-    jerk_max_m_s3: float = 8.0  # px4: MPC_JERK_MAX
-    tilt_lag_s: float = 0.1  # px4: attitude response
-    yaw_rate_max_rad_s: float = 3.490659  # MC_YAWRATE_MAX, 200 deg/s
-    wind_east_m_s: float = 0.0
-    wind_north_m_s: float = 0.0
-    gust_m_s: float = 0.0
-    gust_tau_s: float = 2.0
-    pose_noise_m: float = 0.0
-    heading_noise_rad: float = 0.0
+    model: str = doc("first_order", "what the simulators fly (never read by `fly`): `first_order` or `px4`")
+    yaw_rate_lag_s: float = doc(0.2, "the yaw-rate loop's first-order lag (0 and 0: the paper's unicycle)")
+    velocity_lag_s: float = doc(0.2, "`first_order`: the velocity vector's first-order lag")
+    vel_p_1_s: float = doc(1.8, "`px4`: MPC_XY_VEL_P_ACC")
+    vel_i_1_s2: float = doc(0.4, "`px4`: MPC_XY_VEL_I_ACC")
+    vel_d: float = doc(0.2, "`px4`: MPC_XY_VEL_D_ACC")
+    acc_max_m_s2: float = doc(3.0, "`px4`: MPC_ACC_HOR")
+    jerk_max_m_s3: float = doc(8.0, "`px4`: MPC_JERK_MAX")
+    tilt_lag_s: float = doc(0.1, "`px4`: the attitude's response")
+    yaw_rate_max_rad_s: float = doc(3.490659, "MC_YAWRATE_MAX (200 deg/s)")
+    wind_east_m_s: float = doc(0.0, "steady wind, east")
+    wind_north_m_s: float = doc(0.0, "steady wind, north")
+    gust_m_s: float = doc(0.0, "Ornstein-Uhlenbeck gusts: standard deviation")
+    gust_tau_s: float = doc(2.0, "... and correlation time")
+    pose_noise_m: float = doc(0.0, "Gaussian noise on the position the law sees")
+    heading_noise_rad: float = doc(0.0, "... and on the course")
 
 
 @dataclass(frozen=True)
 class Sim:
-    dt_s: float = 0.001
-    t_max_s: float = 60.0
-    seed: int = 0
+    """The kinematic simulator (``companion sim``)."""
+
+    dt_s: float = doc(0.001, "simulator step")
+    t_max_s: float = doc(60.0, "time limit")
+    seed: int = doc(0, "random seed (noise, losses, the generator)")
 
 
 @dataclass(frozen=True)
 class Avoidance:
     """Keeping the UAVs apart (companion.core.cbf; the paper's trigger rule for comparison)."""
 
-    enabled: bool = False
-    method: str = "paper"  # "paper": both turn left at full rate (Sim 3); "cbf": the filter of core/cbf.py
-    disk_radius_m: float = 0.5  # r_c; two UAVs are apart while their disks do not touch (2 r_c)
-    trigger_distance_m: float = 0.0  # method "paper": d_s; 0: the paper's bound plus 10 %
-    gamma_per_s: float = 1.0  # method "cbf": how fast the barrier may fall (larger: later, harder swerves)
-    margin_m: float = 0.1  # method "cbf": added to 2 r_c for the sampled loop and the response lag
-    range_s: float = 2.0  # method "cbf": the horizon: a pair that would come too close within it is steered apart
+    enabled: bool = doc(False, "collision avoidance")
+    method: str = doc(
+        "paper", '`"paper"`: both turn left at full rate (Sim 3, the simulator only); `"cbf"`: the barrier filter'
+    )
+    disk_radius_m: float = doc(0.5, "r_c; two UAVs are apart while more than 2 r_c apart")
+    trigger_distance_m: float = doc(0.0, "`paper`: d_s; 0: 1.1 x the paper's bound")
+    gamma_per_s: float = doc(1.0, "`cbf`: how fast the barrier may fall (larger: later, harder swerves)")
+    margin_m: float = doc(0.1, "`cbf`: added to 2 r_c for the sampled loop and the response lag")
+    range_s: float = doc(2.0, "`cbf`: the horizon: a pair that would come too close within it is steered apart")
 
 
 @dataclass(frozen=True)
 class Flight:
     """The per-UAV program (``companion fly``): lifecycle, failsafes, setpoint shaping."""
 
-    pose_timeout_s: float = 0.3  # pose older than this: hover in place, the team waits
-    pose_lost_s: float = 1.5  # hovering without a pose for this long: abort (Hold)
-    link_timeout_s: float = 1.0  # no autopilot telemetry for this long: abort, withdraw
-    max_clock_offset_s: float = 0.05  # a peer clock this far off (chrony): refuse to start
-    watchdog_s: float = 0.4  # no fresh setpoint for this long: the watchdog commands Hold (within 0.5 s)
-    start_delay_s: float = 3.0  # the agreed start is this long after the last UAV was ready
-    ready_timeout_s: float = 120.0  # abort if the team is not ready by then
-    offboard_retries: int = 5  # offboard start attempts before aborting
-    land_on_arrival: bool = True
-    altitude_gain: float = 1.0  # down velocity = gain * (z - altitude), clipped
-    max_climb_m_s: float = 0.5
-    takeoff_timeout_s: float = 30.0
-    max_flight_s: float = 120.0  # abort (Hold) if no arrival by then
-    zenoh_port_base: int = 7450  # `replay` wiring: UAV index i listens on tcp/127.0.0.1:base+i
+    pose_timeout_s: float = doc(0.3, "a pose older than this: hover in place, the team waits")
+    pose_lost_s: float = doc(1.5, "hovering without a pose this long: abort (Hold)")
+    link_timeout_s: float = doc(1.0, "no autopilot telemetry this long: abort, withdraw")
+    max_clock_offset_s: float = doc(0.05, "a peer clock this far off (chrony): refuse to start")
+    watchdog_s: float = doc(0.4, "no fresh setpoint this long: the watchdog commands Hold")
+    start_delay_s: float = doc(3.0, "the agreed start is this long after the last UAV was ready")
+    ready_timeout_s: float = doc(120.0, "abort if the team is not ready by then")
+    offboard_retries: int = doc(5, "offboard start attempts before aborting")
+    land_on_arrival: bool = doc(True, "after the arrival: Hold, then Land")
+    altitude_gain: float = doc(1.0, "down velocity = gain x (z - altitude), clipped")
+    max_climb_m_s: float = doc(0.5, "... to this climb or sink rate")
+    takeoff_timeout_s: float = doc(30.0, "the takeoff must reach the altitude within this")
+    max_flight_s: float = doc(120.0, "abort (Hold) if no arrival by then")
+    zenoh_port_base: int = doc(7450, "`replay` wiring: UAV index i listens on tcp/127.0.0.1:base+i")
 
 
 @dataclass(frozen=True)
@@ -182,13 +195,13 @@ class Arena:
     circles round the targets); ``z_max_m`` unset is the mission altitude + 2 m.
     """
 
-    enabled: bool = True
-    x_min_m: float | None = None
-    x_max_m: float | None = None
-    y_min_m: float | None = None
-    y_max_m: float | None = None
-    z_max_m: float | None = None
-    margin_m: float | None = None
+    enabled: bool = doc(True, "leave this box (ENU) and the UAV holds (`fly`) or stops (`sim`)")
+    x_min_m: float | None = doc(None, "unset: derived, every start and target grown by `margin_m`")
+    x_max_m: float | None = doc(None, "... likewise")
+    y_min_m: float | None = doc(None, "... likewise")
+    y_max_m: float | None = doc(None, "... likewise")
+    z_max_m: float | None = doc(None, "unset: the mission altitude + 2 m")
+    margin_m: float | None = doc(None, "unset: 3 rho_max + 1 m (the turns at the start, the holding circles)")
 
 
 @dataclass(frozen=True)
@@ -216,16 +229,26 @@ class Mocap:
     """The motion-capture bridge (``companion mocap``): the system's frame in the mission's, and
     which frames are measurements (see ``companion.core.mocap_frame`` and ``pose_screen``)."""
 
-    axes: str = "z_up"  # "z_up" (Vicon, Qualisys, most VRPN), "y_up" (OptiTrack Motive's default), "ned"
-    origin_x_m: float = 0.0  # the mission's origin as the mocap measures it (after the axis change)
-    origin_y_m: float = 0.0
-    origin_z_m: float = 0.0
-    yaw_offset_rad: float = 0.0  # the mission's x axis is the mocap's turned by this, CCW
-    latency_s: float = 0.0  # the system's latency (the Python driver reports none): stamp = arrival - this
-    max_speed_m_s: float = 5.0  # moved faster than this since its last good pose: a jump, not published
-    jump_margin_m: float = 0.1  # noise allowance on top of the speed bound
-    frozen_s: float = 0.25  # a pose bit-identical for this long is a held value (occluded): not published
-    rate_hz: float = 0.0  # publish each body at most this often (0: at the system's frame rate)
+    axes: str = doc(
+        "z_up",
+        'the system\'s axes: `"z_up"` (Vicon, Qualisys), `"y_up"` (OptiTrack Motive\'s default; or set'
+        ' Motive\'s up axis to Z), `"ned"`',
+    )
+    origin_x_m: float = doc(0.0, "the mission's origin as the mocap measures it (after the axis change)")
+    origin_y_m: float = doc(0.0, "... likewise")
+    origin_z_m: float = doc(0.0, "... likewise")
+    yaw_offset_rad: float = doc(0.0, "the mission's x axis is the mocap's turned by this, counter-clockwise")
+    latency_s: float = doc(
+        0.0, "the system's latency (its Python driver reports none): each pose is stamped at its arrival minus this"
+    )
+    max_speed_m_s: float = doc(
+        5.0, "a body farther from its last good pose than this speed allows is a jump (a swap, a reflection)"
+    )
+    jump_margin_m: float = doc(0.1, "... plus this noise allowance")
+    frozen_s: float = doc(
+        0.25, "a pose repeated bit for bit this long is a held value of an occluded body, not a measurement"
+    )
+    rate_hz: float = doc(0.0, "publish each body at most this often (0: every frame)")
 
 
 MOCAP_AXES = ("z_up", "y_up", "ned")
@@ -233,20 +256,38 @@ MOCAP_AXES = ("z_up", "y_up", "ned")
 
 @dataclass(frozen=True)
 class Generator:
-    kind: str = "random_disc"
-    n: int = 50
-    radius_m: float = 10.0
-    speed_min_m_s: float = 1.0
-    speed_max_m_s: float = 5.0
-    yaw_rate_min_rad_s: float = 1.0
-    yaw_rate_max_rad_s: float = 2.0
-    targets: str = "random"  # "random" (in the disc) or "common" (the origin)
-    min_spacing_m: float = 3.0  # kind "crossing": starts, and targets, at least this far apart
+    """Instead of ``[[uav]]``: a seeded team (``[sim] seed``)."""
+
+    kind: str = doc(
+        "random_disc",
+        'seeded random starts and targets in a disc; `"crossing"`: starts round a circle, targets across it',
+    )
+    n: int = doc(50, "team size")
+    radius_m: float = doc(10.0, "the disc (or circle)")
+    speed_min_m_s: float = doc(1.0, "speeds drawn from this ...")
+    speed_max_m_s: float = doc(5.0, "... to this")
+    yaw_rate_min_rad_s: float = doc(1.0, "yaw-rate limits drawn from this ...")
+    yaw_rate_max_rad_s: float = doc(2.0, "... to this")
+    targets: str = doc("random", '`"random"` (in the disc) or `"common"` (all at the origin)')
+    min_spacing_m: float = doc(3.0, "`crossing`: starts, and targets, at least this far apart")
 
 
 GENERATORS = ("random_disc", "crossing")
 AVOIDANCE_METHODS = ("cbf", "paper")
 AUTH_MODES = ("ed25519", "none")  # comms.auth: see companion.auth
+# The sections of a mission file, in the README's order ([generator] and [[uav]] are apart).
+SECTIONS: tuple[tuple[str, type], ...] = (
+    ("mission", Mission),
+    ("control", Control),
+    ("comms", Comms),
+    ("vehicle", Vehicle),
+    ("plant", Plant),
+    ("sim", Sim),
+    ("avoidance", Avoidance),
+    ("flight", Flight),
+    ("arena", Arena),
+    ("mocap", Mocap),
+)
 
 
 @dataclass(frozen=True)
@@ -259,7 +300,7 @@ class Uav:
     max_yaw_rate_rad_s: float
     target_x_m: float
     target_y_m: float
-    mocap_body: str = ""  # its rigid body's name in the mocap system (empty: "uav<id>")
+    mocap_body: str = doc("", 'its rigid body\'s name in the mocap system (empty: `"uav<id>"`)')
 
     @property
     def body_name(self) -> str:
@@ -627,36 +668,12 @@ def from_dict(data: dict[str, Any], source: str = "<memory>") -> MissionConfig:
     """Build and validate a config from a parsed TOML document."""
     if not isinstance(data, dict):
         raise ConfigError("config: the document must be a TOML table")
-    allowed = {
-        "mission",
-        "control",
-        "comms",
-        "vehicle",
-        "plant",
-        "sim",
-        "avoidance",
-        "flight",
-        "arena",
-        "mocap",
-        "generator",
-        "uav",
-    }
+    allowed = {name for name, _ in SECTIONS} | {"generator", "uav"}
     unknown = sorted(set(data) - allowed)
     if unknown:
         raise ConfigError(f"{unknown[0]}: unknown section (known: {', '.join(sorted(allowed))})")
     parts: dict[str, Any] = {}
-    for name, cls in (
-        ("mission", Mission),
-        ("control", Control),
-        ("comms", Comms),
-        ("vehicle", Vehicle),
-        ("plant", Plant),
-        ("sim", Sim),
-        ("avoidance", Avoidance),
-        ("flight", Flight),
-        ("arena", Arena),
-        ("mocap", Mocap),
-    ):
+    for name, cls in SECTIONS:
         parts[name] = _build(cls, data.get(name, {}), name)
     uav_list = data.get("uav", [])
     if not isinstance(uav_list, list):
@@ -747,15 +764,39 @@ def law_config(cfg: MissionConfig) -> LawConfig:
     )
 
 
+def _shown(d: Any) -> str:
+    """A default as the README writes it (TOML spelling)."""
+    if d is None:
+        return "unset"
+    if isinstance(d, bool):
+        return "true" if d else "false"
+    if isinstance(d, str):
+        return f'`"{d}"`'
+    if isinstance(d, tuple):
+        return f"`{list(d)}`"
+    return f"{d:g}"
+
+
 def knob_table(cls: type, section: str) -> list[str]:
-    """The README rows of a section's knobs, from their definitions (``| key | default | meaning |``)."""
+    """The README rows of a section's keys, from their definitions (``| key | default | meaning |``)."""
     rows = []
     own = cls.__dict__.get("__annotations__", {})  # the section's own fields first, then inherited
     for i, f in enumerate(sorted(fields(cls), key=lambda f: f.name not in own)):
-        d = f.default
-        shown = f'`"{d}"`' if isinstance(d, str) else ("true" if d is True else "false" if d is False else f"{d:g}")
         key = f"`[{section}] {f.name}`" if i == 0 else f"`{f.name}`"
-        rows.append(f"| {key} | {shown} | {f.metadata.get('doc', '')} |")
+        rows.append(f"| {key} | {_shown(f.default)} | {f.metadata.get('doc', '')} |")
+    return rows
+
+
+def config_table() -> list[str]:
+    """README's whole mission-config table: every section's keys from their definitions, then
+    the ``[[uav]]`` tables (required fields, no defaults)."""
+    rows = ["| key | default | meaning |", "|---|---|---|"]
+    for name, cls in (*SECTIONS, ("generator", Generator)):
+        rows += knob_table(cls, name)
+    required = [f for f in fields(Uav) if f.default is MISSING]
+    rows.append(f"| `[[uav]] {', '.join(f.name for f in required)}` | required | one table per UAV |")
+    optional = [f for f in fields(Uav) if f not in required]
+    rows += [f"| `{f.name}` | {_shown(f.default)} | {f.metadata.get('doc', '')} |" for f in optional]
     return rows
 
 

@@ -89,6 +89,12 @@ def test_the_overtaker_gives_way_and_the_overtaken_stands_on() -> None:
         np.array([[2.0]]), np.array([[2.0]]), np.array([[0.0]]), np.array([[math.pi]]), np.array([[True]])
     )
     assert crossing[0, 0] == 1.0
+    # abreast, the other a hair behind: not overtaking, so neither stands on (both give way)
+    abreast = cbf.shares(
+        np.array([[0.011], [-0.011]]), np.array([[0.833], [-0.833]]), np.array([[0.054], [-0.0008]]),
+        np.array([[-0.0008], [0.054]]), np.array([[True], [True]]),
+    )  # fmt: skip
+    assert abreast[:, 0].tolist() == [1.0, 1.0]
     sep, done, pos = fly([(-6, 0, 0), (-3, 0, 0)], [(8, 0), (4, 0)], [1.0, 0.4], 1.5, t_s=30.0)
     assert done.all() and sep >= 2 * R_C - 0.05, sep
 

@@ -173,6 +173,27 @@ def test_each_control_knob_is_defined_once_and_its_readme_row_is_made_from_it() 
     readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
     missing = [row for row in knob_table(Control, "control") if row not in readme]
     assert not missing, f"README's [control] rows are stale; regenerate with companion.config.knob_table: {missing}"
+
+
+def test_the_readme_config_table_is_made_from_every_sections_definitions() -> None:
+    """Every key of every section, its default and its line, as the code defines them: README's
+    table is ``companion.config.config_table()`` (a key added, renamed or re-defaulted fails here)."""
+    from dataclasses import fields
+
+    from companion.config import SECTIONS, Generator, config_table
+
+    table = "\n".join(config_table())
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    assert table in readme, "README's config table is stale; regenerate it with companion.config.config_table()"
+    undocumented = [
+        f"{name}.{f.name}"
+        for name, cls in (*SECTIONS, ("generator", Generator))
+        for f in fields(cls)
+        if not f.metadata.get("doc")
+    ]
+    assert not undocumented, undocumented
+    with pytest.raises(ConfigError, match="unknown section"):
+        from_dict(mutate(lambda d: d.update(nonsense={})))
     with pytest.raises(ConfigError, match="control.loiter_radius_rho: must be >= 2.2"):
         from_dict(mutate(lambda d: d["control"].update(loiter_radius_rho=2.0)))
     with pytest.raises(ConfigError, match="control.k_theta: must be > 0"):

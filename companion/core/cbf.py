@@ -86,7 +86,11 @@ def shares(
     i_behind_j = (px * cj + py * sj) / d > OVERTAKE_COS  # i is behind j (p points from i to j)
     same_way = ci * cj + si * sj > OVERTAKE_COS
     overtaking = ahead_of_i & i_behind_j & same_way
-    overtaken = (~ahead_of_i) & (~i_behind_j) & same_way & ((px * cj + py * sj) < 0) & ((px * ci + py * si) < 0)
+    # the mirror: j is in i's stern sector and i in j's bow sector. (Read as "j a hair behind",
+    # two UAVs abreast were each the other's overtaken one: both stood on and flew into each other.)
+    behind_i = -(px * ci + py * si) / d > OVERTAKE_COS
+    i_ahead_of_j = -(px * cj + py * sj) / d > OVERTAKE_COS
+    overtaken = behind_i & i_ahead_of_j & same_way
     out = np.where(overtaking, 1.0, np.where(overtaken, 0.0, CROSSING_SHARE))
     return np.where(cooperative, out, 1.0)
 
