@@ -206,3 +206,15 @@ def test_two_companions_head_on_pass_apart_on_each_others_said_positions(tmp_pat
         text = (tmp_path / "headon2" / f"uav{uid}.csv").read_text()
         assert "avoidance: steering clear" in text and "avoidance: clear after" in text
     assert "closest two UAVs" in (tmp_path / "headon2" / "report.md").read_text()
+
+
+def test_crossing6_in_sitl_keeps_two_disks_apart_and_arrives_together(tmp_path: Path) -> None:
+    """The 6-UAV crossing mission (starts round a circle, targets across it: every path crosses
+    others near the middle) flown by six companions and six fakes: all arrive, nobody comes
+    closer than 2 r_c, the team still together (issue 13's SITL figure)."""
+    cfg = tmp_path / "crossing6.toml"
+    cfg.write_text((ROOT / "mission_configs" / "crossing6.toml").read_text())
+    (s,) = replay_json(str(cfg), "--out", str(tmp_path), timeout_s=400)
+    assert s["arrived"] == 6 and s["ok"], s
+    assert s["min_separation_m"] >= s["safe_separation_m"] == 1.0 and s["pairs_closer_than_2rc"] == 0, s
+    assert s["spread_s"] <= 0.10 and s["ratio"] <= 1.5, s
