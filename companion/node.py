@@ -249,6 +249,11 @@ class Node:
         finally:
             self.watchdog.stop_event.set()
             self.event(f"{REJECTED_EVENT}{json.dumps(self.rejected_counts())}")
+            if self.ccfg is not None:
+                self.event(
+                    f"avoidance: the filter changed the law's rate on {self.avoid_ticks} ticks"
+                    f" ({self.avoid_infeasible} with no rate meeting every constraint)"
+                )
             if self.mocap is not None and self.mocap.forward_failed:
                 self.event(f"warning: {self.mocap.forward_failed} mocap poses could not be forwarded to the autopilot")
             self.goto(State.DONE, self.result)

@@ -205,6 +205,7 @@ def test_two_companions_head_on_pass_apart_on_each_others_said_positions(tmp_pat
     for uid in (1, 2):
         text = (tmp_path / "headon2" / f"uav{uid}.csv").read_text()
         assert "avoidance: steering clear" in text and "avoidance: clear after" in text
+        assert "avoidance: the filter changed the law's rate on" in text
     assert "closest two UAVs" in (tmp_path / "headon2" / "report.md").read_text()
 
 
