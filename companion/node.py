@@ -568,7 +568,9 @@ class Node:
             rows.append((uid, t.x_m + vx * k, t.y_m + vy * k, vx, vy, flying, 0.0 if t.state == "arrived" else age))
         if not rows:
             return omega
-        _, ox, oy, ovx, ovy, coop, ages = (np.asarray([r[c] for r in rows])[None, :] for c in range(7))
+        cols = list(zip(*rows, strict=True))  # one (1, K) row per neighbour quantity
+        ox, oy, ovx, ovy, ages = (np.asarray(c, float)[None, :] for c in (*cols[1:5], cols[6]))
+        coop = np.asarray(cols[5], bool)[None, :]
         w, active, infeasible = cbf.filter_rate(
             np.array([omega]),
             np.array([x_m]),
@@ -576,13 +578,13 @@ class Node:
             np.array([course_rad]),
             np.array([u.speed_m_s]),
             np.array([u.max_yaw_rate_rad_s]),
-            ox.astype(float),
-            oy.astype(float),
-            ovx.astype(float),
-            ovy.astype(float),
+            ox,
+            oy,
+            ovx,
+            ovy,
             np.ones(ox.shape, bool),
-            coop.astype(bool),
-            ages.astype(float),
+            coop,
+            ages,
             self.o.cfg.avoidance.disk_radius_m,
             self.ccfg,
         )
