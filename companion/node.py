@@ -485,7 +485,7 @@ class Node:
             nmax = self.peers.neighbour_max(now)
             omega, value, lstate, counts = step(obs, nmax, lstate, lcfg)
             if self.ccfg is not None:
-                omega = self._avoid(float(omega), x_now, y_now, course, now)
+                omega = self._avoid(float(omega), x_now, y_now, course, now, float(lstate.deadline_s) - now)
                 lstate = replace(lstate, omega_cmd=omega)  # the law's model follows what was sent
             omega_prev = float(omega)
             if now - start_epoch >= next_ident_log:
@@ -547,20 +547,25 @@ class Node:
             inside = r_now <= radius
             next_tick = await _next_tick(next_tick, period)
 
-    def _avoid(self, omega: float, x_m: float, y_m: float, course_rad: float, now_s: float) -> float:
+    def _avoid(
+        self, omega: float, x_m: float, y_m: float, course_rad: float, now_s: float, to_deadline_s: float
+    ) -> float:
         """The law's rate through the barrier filter (companion.core.cbf, the simulator's function),
         against every member's said position carried to now along its said velocity.
 
         A member that flies is predicted along its velocity, with its age (older than the
         filter's ``stale_after_s`` it takes no share and the margin widens); one that arrived
         holds its position (age 0, an obstacle that does not move); one that withdrew (pilot,
-        abort) is an obstacle of growing margin until its position is ``TRAFFIC_FORGET_S`` old.
+        abort) is an obstacle of growing margin until its position is ``TRAFFIC_FORGET_S`` old. An
+        arrived member is never forgotten: it holds or has landed there, whether its companion
+        still speaks or has ended (a late UAV's second lap flew over a landed one 3 s after its
+        companion went quiet). The look-ahead ends at the team's deadline (``cbf.horizon``).
         """
         u = self.uav
         rows = []
         for uid, t in self.peers.traffic.items():
             age = max(0.0, now_s - t.stamp_s)
-            if uid == self.o.uav_id or age > TRAFFIC_FORGET_S:
+            if uid == self.o.uav_id or (age > TRAFFIC_FORGET_S and t.state != "arrived"):
                 continue
             flying = t.state == "fly"
             k = age if flying else 0.0
@@ -587,6 +592,7 @@ class Node:
             ages,
             self.o.cfg.avoidance.disk_radius_m,
             self.ccfg,
+            cbf.horizon(np.array([to_deadline_s]), self.ccfg),
         )
         d = np.hypot(ox - x_m, oy - y_m)[0]
         nearest = int(np.argmin(d))

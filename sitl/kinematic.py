@@ -189,7 +189,10 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
                 trig = avoidance.triggered(xm, ym, thm, v_cmd, rho, av.disk_radius_m, av.trigger_distance_m, active)
                 omega = np.where(trig, wbar, omega)
             elif av.enabled:
-                omega = _safe_rate(omega, xm, ym, thm, plant, v_cmd, wbar, active, av.disk_radius_m, ccfg, cbf_reach)
+                horizon = cbf.horizon(new_state.deadline_s - now, ccfg)
+                omega = _safe_rate(
+                    omega, xm, ym, thm, plant, v_cmd, wbar, active, av.disk_radius_m, ccfg, cbf_reach, horizon
+                )
             if av.enabled:  # the law's model of the vehicle follows the rate that was sent
                 new_state = replace(new_state, omega_cmd=omega)
             # Arrived UAVs keep their memory and their last broadcast, and stop commanding.
@@ -417,6 +420,7 @@ def _safe_rate(
     disk_m: float,
     ccfg: cbf.CbfConfig,
     reach_m: float,
+    horizon_s: np.ndarray,
 ) -> np.ndarray:
     """The law's rates through the barrier filter, every UAV seeing the others within reach."""
     i, j, _ = close_pairs(xm, ym, reach_m)
@@ -440,6 +444,7 @@ def _safe_rate(
         np.zeros(idx.shape),
         disk_m,
         ccfg,
+        horizon_s,
     )
     return np.where(active, safe, omega)
 

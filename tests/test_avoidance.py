@@ -181,3 +181,24 @@ def test_crossing_missions_keep_apart_and_arrive_together(name: str) -> None:
     assert s["spread_s"] <= 0.10 and s["ratio"] <= 1.5, (s["spread_s"], s["ratio"])
     off = run(with_overrides(cfg, avoidance={"enabled": False}), record=False).summary
     assert off["min_separation_m"] < s["min_separation_m"]  # the traffic is real: without it they come closer
+
+
+def test_arrivals_at_the_deadline_are_no_conflict() -> None:
+    """Two UAVs 0.4 s from targets 3.6 m apart, on lines that cross 1.5 s past them. The team
+    stops at the deadline: cut there, the look-ahead sees no conflict and leaves the law alone;
+    with the whole 2 s range it swerves one off its final approach (SITL: a missed 5 cm disc)."""
+    cfg = cbf.CbfConfig()
+    v = 1.0
+    # UAV 0 at (0, 0) flying +x, target (0.4, 0); UAV 1 flying -y, target (2.0, 1.5), now at (2.0, 1.9)
+    args = (
+        np.array([0.0]), np.array([0.0]), np.array([0.0]), np.array([0.0]), np.array([v]), np.array([1.36]),
+        np.array([[2.0]]), np.array([[1.9]]), np.array([[0.0]]), np.array([[-v]]),
+        np.array([[True]]), np.array([[True]]), np.array([[0.0]]), R_C, cfg,
+    )  # fmt: skip
+    _, active_whole, _ = cbf.filter_rate(*args)
+    assert bool(active_whole[0])  # the straight lines meet near (2, 0) within 2 s: a conflict
+    _, active_cut, _ = cbf.filter_rate(*args, cbf.horizon(np.array([0.4]), cfg))
+    assert not bool(active_cut[0])
+    # past the deadline (late: a second lap) the whole range is back
+    assert cbf.horizon(np.array([-0.2]), cfg)[0] == cfg.range_s
+    assert cbf.horizon(np.array([5.0]), cfg)[0] == cfg.range_s

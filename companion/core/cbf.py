@@ -35,6 +35,9 @@ Right of way, deterministic, so that symmetric encounters do not deadlock:
 - a neighbour that does not take part (arrived, hovering, stopped, withdrawn, or known only by a
   stale prediction) takes no share: we take it all, with the margin widened by its age.
 
+The horizon tau ends at the team's deadline (:func:`horizon`): the team stops there, and flown on
+straight past their targets, two arriving UAVs look like a collision that will never happen.
+
 Limits: a constant-speed vehicle cannot stop, and the rate limit bounds what it can do; where
 the constraints cannot all be met (``infeasible``) the UAV turns at full rate in the direction
 that violates them least (right on a tie). From far enough apart (each needs about
@@ -108,17 +111,20 @@ def constraints(
     share: np.ndarray,
     valid: np.ndarray,
     cfg: CbfConfig,
+    horizon_s: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The barrier constraints a omega_i >= b for each UAV (N) and neighbour slot (K).
 
-    Returns ``a, b, h`` (N, K); a slot that does not constrain has a = 0, b = -inf.
+    ``horizon_s`` (N,): how far ahead the pair's straight flight is looked at, at most
+    ``cfg.range_s`` (see :func:`horizon`). Returns ``a, b, h`` (N, K); a slot that does not
+    constrain has a = 0, b = -inf.
     """
     x, y, th, v = (np.asarray(z, float)[:, None] for z in (x_m, y_m, theta_rad, speed_m_s))
     vx, vy = v * np.cos(th), v * np.sin(th)
     px, py = ox_m - x, oy_m - y
     ux, uy = ovx_m_s - vx, ovy_m_s - vy
     u2 = np.maximum(ux * ux + uy * uy, 1e-12)
-    tau = cfg.range_s
+    tau = cfg.range_s if horizon_s is None else np.asarray(horizon_s, float)[:, None]
     t_star = np.clip(-(px * ux + py * uy) / u2, 0.0, tau)  # closest approach, within the horizon
     mx, my = px + ux * t_star, py + uy * t_star
     h = mx * mx + my * my - safety_m * safety_m
@@ -161,6 +167,18 @@ def solve(omega_nom: np.ndarray, a: np.ndarray, b: np.ndarray, wbar: np.ndarray)
     return np.where(ok, clipped, fallback), ~ok
 
 
+def horizon(time_to_deadline_s: np.ndarray, cfg: CbfConfig) -> np.ndarray:
+    """The look-ahead of the miss distance: ``cfg.range_s``, cut to the time left to the deadline.
+
+    The team stops at its targets at the deadline (each holds, then lands). Flown on straight past
+    it, two UAVs arriving at targets a few metres apart look like a collision a second later, and
+    the filter turned one off its final approach (measured in SITL: it missed its 5 cm disc and
+    flew a second lap). Past the deadline (late, or no deadline yet) the whole range applies.
+    """
+    t = np.asarray(time_to_deadline_s, float)
+    return np.where(t > 0.0, np.minimum(t, cfg.range_s), cfg.range_s)
+
+
 def filter_rate(
     omega_nom: np.ndarray,
     x_m: np.ndarray,
@@ -177,10 +195,12 @@ def filter_rate(
     age_s: np.ndarray,
     disk_radius_m: float,
     cfg: CbfConfig = CbfConfig(),
+    horizon_s: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The law's yaw rate, made safe. All neighbour arrays (N, K): positions and ENU velocities
     predicted to now, ``valid`` slots, ``cooperative`` (runs this filter now), ``age_s`` of the
-    prediction. Returns ``(omega, active, infeasible)``: ``active`` where the filter changed it.
+    prediction; ``horizon_s`` (N,) from :func:`horizon` (None: ``cfg.range_s``). Returns
+    ``(omega, active, infeasible)``: ``active`` where the filter changed it.
     """
     omega_nom = np.asarray(omega_nom, float)
     th_i = np.asarray(theta_rad, float)[:, None]
@@ -189,7 +209,9 @@ def filter_rate(
     coop = cooperative & moving & (age_s < cfg.stale_after_s)
     share = shares(ox_m - np.asarray(x_m)[:, None], oy_m - np.asarray(y_m)[:, None], th_i, heading_j, coop)
     safety = 2.0 * disk_radius_m + cfg.margin_m + cfg.stale_growth_m_s * np.maximum(age_s - cfg.stale_after_s, 0.0)
-    a, b, _ = constraints(x_m, y_m, theta_rad, speed_m_s, ox_m, oy_m, ovx_m_s, ovy_m_s, safety, share, valid, cfg)
+    a, b, _ = constraints(
+        x_m, y_m, theta_rad, speed_m_s, ox_m, oy_m, ovx_m_s, ovy_m_s, safety, share, valid, cfg, horizon_s
+    )
     omega, infeasible = solve(omega_nom, a, b, wbar_rad_s)
     active = np.abs(omega - omega_nom) > 1e-9
     return omega, active, infeasible

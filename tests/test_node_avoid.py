@@ -1,0 +1,43 @@
+"""The companion's avoidance stage (``Node._avoid``): which members' said positions it flies by.
+
+No link is opened: the node is built, its traffic table filled as the peer link would fill it,
+and the stage called directly at one tick.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from companion.config import load
+from companion.io.keys import make_team
+from companion.io.peers import Traffic
+from companion.io.zenoh_link import loopback
+from companion.node import TRAFFIC_FORGET_S, Node, NodeOptions
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def node(tmp: Path) -> Node:
+    text = (ROOT / "mission_configs" / "sitl" / "headon2.toml").read_text()
+    text = text.replace("[comms]\n", '[comms]\nkeys_dir = "keys"\n')  # signed, as flown
+    p = tmp / "m.toml"
+    p.write_text(text)
+    make_team(load(p), tmp / "keys")
+    return Node(NodeOptions(load(p), 1, "udpin://0.0.0.0:14999", loopback(7999, [])))
+
+
+def test_an_arrived_member_stays_an_obstacle_after_its_companion_ends(tmp_path: Path) -> None:
+    """UAV 2 said "arrived" 1 m ahead of UAV 1 and then went quiet (its companion landed and ended):
+    long after TRAFFIC_FORGET_S it is still where it landed, and UAV 1 still steers clear. A member
+    that withdrew (a pilot took it) is not known to stay put: forgotten after TRAFFIC_FORGET_S."""
+    n = node(tmp_path)
+    now = time.time()
+    old = now - 4.0 * TRAFFIC_FORGET_S
+    for state, kept in (("arrived", True), ("withdrawn", False)):
+        n.peers.traffic = {2: Traffic(1.5, 0.0, 0.0, 0.0, old, 7, state, "b")}
+        w = n._avoid(0.0, 0.0, 0.0, 0.0, now, 10.0)
+        assert (abs(w) > 0.1) == kept, (state, w)
+    # and a fresh withdrawn member is an obstacle too (its margin grows with its age)
+    n.peers.traffic = {2: Traffic(1.5, 0.0, 0.0, 0.0, now - 0.1, 7, "withdrawn", "b")}
+    assert abs(n._avoid(0.0, 0.0, 0.0, 0.0, now, 10.0)) > 0.1
