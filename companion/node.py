@@ -94,6 +94,16 @@ class NodeOptions:
     keys_dir: str | None = None  # the team's key directory (companion keys); else comms.keys_dir
 
 
+def hold_outcome(refused: str) -> str:
+    """The log line for a Hold request: ``refused`` is "" when PX4 took it, else its error."""
+    if not refused:
+        return "setpoints stopped, Hold commanded"
+    return (
+        f"setpoints stopped, Hold refused ({refused}): the autopilot's own failsafe has the UAV"
+        " (COM_OBL_RC_ACT, then its fallbacks)"
+    )
+
+
 async def _next_tick(next_tick_mono_s: float, period_s: float) -> float:
     """Sleep until the next tick; after a stall, re-phase rather than burst.
 
@@ -122,9 +132,9 @@ class Watchdog(threading.Thread):
             last = self.node.last_setpoint_mono_s
             if self.armed and not self.fired and time.monotonic() - last > self.timeout_s:
                 self.fired = True
-                ok = self.node.ap.hold_now()
+                refused = self.node.ap.hold_now()
                 gap = time.monotonic() - last
-                self.node.event(f"watchdog: no setpoint for {gap:.2f} s, Hold {'sent' if ok else 'FAILED'}")
+                self.node.event(f"watchdog: no setpoint for {gap:.2f} s, {hold_outcome(refused)}")
 
 
 class Node:
@@ -635,7 +645,11 @@ class Node:
         elif self.offboard_seen:
             self.watchdog.armed = False
             self.peers.publish(0.0, self.o.cfg.control.law, "withdrawn")
-            raise Abort(f"mode changed to {getattr(mode, 'name', mode)} (pilot takeover): stop commanding", hold=False)
+            raise Abort(
+                f"mode changed to {getattr(mode, 'name', mode)} (pilot takeover, or PX4's own failsafe):"
+                " stop commanding",
+                hold=False,
+            )
         return mode
 
     def pose(self) -> Pose | None:
@@ -672,5 +686,5 @@ class Node:
         except Exception:  # noqa: BLE001 - the peers may be the thing that failed
             pass
         if exc.hold and self.ap.system is not None:
-            ok = await asyncio.get_running_loop().run_in_executor(None, self.ap.hold_now)
-            self.event(f"Hold {'commanded' if ok else 'could not be sent'}")
+            refused = await asyncio.get_running_loop().run_in_executor(None, self.ap.hold_now)
+            self.event(hold_outcome(refused))

@@ -218,7 +218,7 @@ def catalogue(cfg: MissionConfig) -> dict[str, Fault]:
             "UAV 5's event loop blocks for 2 s: the watchdog commands Hold within 0.5 s",
             Plan(fly_args={4: ("--fault-stall", f"{AT_S}:2.0")}, may_leave=frozenset({4})),
             leaves={5: "watchdog fired"},
-            must_log={5: ("watchdog: no setpoint for 0.4", "Hold sent")},
+            must_log={5: ("watchdog: no setpoint for 0.4", "Hold commanded")},
         ),
         Fault(
             "pilot_takeover",

@@ -32,6 +32,68 @@ TAKEOFF = (MAIN_AUTO, SUB_TAKEOFF)
 RTL = (MAIN_AUTO, SUB_RTL)
 OFFBOARD = (MAIN_OFFBOARD, 0)
 POSCTL = (MAIN_POSCTL, 0)
+MISSION = (MAIN_AUTO, SUB_MISSION)
+
+
+@dataclass(frozen=True)
+class ModeRequirements:
+    """What a mode needs before PX4 lets it run armed, and whether it lets the vehicle arm.
+
+    PX4's ``src/modules/commander/ModeUtil/mode_requirements.cpp`` (``getModeRequirements``), for
+    the modes the fake flies. Not modelled: the manual-control (RC) requirement of the manual
+    modes (the fake assumes a safety pilot's RC is connected) and the global position of Hold,
+    RTL and Mission (the fake treats a valid local position as enough, as PX4 does once EKF2 has
+    an origin).
+    """
+
+    local_position: bool = False  # mode_req_local_position (or _relaxed)
+    offboard_signal: bool = False  # mode_req_offboard_signal
+    mission: bool = False  # mode_req_mission: the fake never has one
+    prevents_arming: bool = False  # mode_req_prevent_arming
+
+
+MODE_REQUIREMENTS = {
+    (MAIN_MANUAL, 0): ModeRequirements(),
+    (MAIN_ALTCTL, 0): ModeRequirements(),
+    POSCTL: ModeRequirements(local_position=True),
+    HOLD: ModeRequirements(local_position=True),
+    MISSION: ModeRequirements(local_position=True, mission=True),
+    RTL: ModeRequirements(local_position=True, prevents_arming=True),
+    (MAIN_ACRO, 0): ModeRequirements(),
+    OFFBOARD: ModeRequirements(offboard_signal=True),
+    (MAIN_STABILIZED, 0): ModeRequirements(),
+    TAKEOFF: ModeRequirements(local_position=True),
+    LAND: ModeRequirements(local_position=True, prevents_arming=True),
+}
+
+# DO_SET_MODE's base-mode flags (MAV_MODE_FLAG) that Commander.cpp reads
+MODE_FLAG_CUSTOM_MODE_ENABLED, MODE_FLAG_STABILIZE_ENABLED, MODE_FLAG_GUIDED_ENABLED = 1, 16, 8
+MODE_FLAG_AUTO_ENABLED, MODE_FLAG_MANUAL_INPUT_ENABLED = 4, 64
+NOT_CHANGED = "not changed"  # DO_SET_MODE named no mode PX4 knows: accepted, nothing changes
+REJECTED = "rejected"  # ... named one PX4 refuses outright (an unknown auto sub-mode)
+
+
+def mode_from_set_mode(base: int, main: int, sub: int) -> tuple[int, int] | str:
+    """The mode a DO_SET_MODE asks for, as ``Commander::handle_command`` decodes it.
+
+    With the custom-mode flag: PX4's main mode, and for AUTO its sub mode (0 is Mission; one PX4
+    does not know is refused: TEMPORARILY_REJECTED); a main mode PX4 does not know changes nothing
+    and is ACCEPTED. Without it, the base-mode flags (auto: Mission; manual input with guided:
+    Position, with stabilize: Stabilized, else Manual; none: nothing, ACCEPTED).
+    """
+    if base & MODE_FLAG_CUSTOM_MODE_ENABLED:
+        if main == MAIN_AUTO:
+            if sub == 0:
+                return MISSION
+            return (MAIN_AUTO, sub) if (MAIN_AUTO, sub) in MODE_NAMES and sub != SUB_READY else REJECTED
+        return (main, 0) if (main, 0) in MODE_NAMES else NOT_CHANGED
+    if base & MODE_FLAG_AUTO_ENABLED:
+        return MISSION
+    if base & MODE_FLAG_MANUAL_INPUT_ENABLED:
+        if base & MODE_FLAG_GUIDED_ENABLED:
+            return POSCTL
+        return (MAIN_STABILIZED, 0) if base & MODE_FLAG_STABILIZE_ENABLED else (MAIN_MANUAL, 0)
+    return NOT_CHANGED
 
 
 def encode_custom_mode(mode: tuple[int, int]) -> int:
@@ -49,6 +111,10 @@ def mode_name(mode: tuple[int, int]) -> str:
 
 # COM_OBL_RC_ACT: what PX4 does when offboard setpoints stop (PX4 >= 1.13 numbering).
 OBL_ACTIONS = {0: POSCTL, 1: (MAIN_ALTCTL, 0), 2: (MAIN_MANUAL, 0), 3: RTL, 4: LAND, 5: HOLD}
+# What a failsafe mode falls to when it cannot run (commander failsafe: ``checkModeFallback``,
+# Position -> Altitude -> Stabilized; ``framework.cpp``, Hold -> Return -> Land -> Descend). Descend
+# needs only the attitude and is reported as AUTO.LAND (get_px4_custom_mode): the fake's LAND.
+FAILSAFE_FALLBACK = {POSCTL: (MAIN_ALTCTL, 0), (MAIN_ALTCTL, 0): (MAIN_STABILIZED, 0), HOLD: RTL, RTL: LAND}
 
 
 @dataclass
@@ -64,10 +130,12 @@ def default_params() -> dict[str, Param]:
         "COM_OF_LOSS_T": Param(1.0, "float"),
         "COM_OBL_RC_ACT": Param(0, "int"),
         "EKF2_EV_CTRL": Param(0, "int"),
+        "EKF2_NOAID_TOUT": Param(5_000_000, "int"),  # us of dead-reckoning the position stays valid
         "MPC_XY_VEL_MAX": Param(12.0, "float"),
         "MPC_Z_VEL_MAX_UP": Param(3.0, "float"),
         "MPC_LAND_SPEED": Param(0.7, "float"),
         "COM_DISARM_LAND": Param(2.0, "float"),
+        "COM_DISARM_PRFLT": Param(10.0, "float"),
         "MAV_SYS_ID": Param(1, "int"),
     }
 

@@ -228,8 +228,6 @@ def test_setpoint_loss_triggers_the_failsafe(action: int, expect: tuple[int, int
     with FakeInThread(FakeConfig(instance=23, gcs=False)) as fake:
         c = RawClient(23)
         try:
-            ack = c.command(M.MAV_CMD_DO_SET_MODE, 1, px4.MAIN_OFFBOARD, 0)
-            assert ack.result == M.MAV_RESULT_TEMPORARILY_REJECTED  # no stream at all
             fake.params["COM_OBL_RC_ACT"].value = action
             _raw_airborne(c, fake)
             t_stop = _offboard_then_silence(c, fake)
@@ -298,8 +296,10 @@ def test_malformed_and_misaddressed_mavlink_is_counted_never_fatal() -> None:
 def test_vision_mode_local_position_only_while_mocap_arrives() -> None:
     with FakeInThread(FakeConfig(instance=25, gcs=False, vision=True)) as fake:
         c = RawClient(25)
+        fake.params["EKF2_NOAID_TOUT"].value = 500_000  # 0.5 s of dead-reckoning (PX4: 5 s)
         try:
-            assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_DENIED
+            # Commander::arm refuses (pre-arm checks): TEMPORARILY_REJECTED, as handle_command answers
+            assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_TEMPORARILY_REJECTED
             assert c.recv(0.5, "LOCAL_POSITION_NED") is None
             for _ in range(15):
                 c.send(c.mav.vision_position_estimate_encode(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
@@ -308,30 +308,26 @@ def test_vision_mode_local_position_only_while_mocap_arrives() -> None:
             assert c.command(M.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == M.MAV_RESULT_ACCEPTED
             time.sleep(0.7)
             assert not fake.local_position_valid  # mocap stopped
+            c.velocity_body(0.0)  # a fresh setpoint, but the velocity estimate it needs is gone
+            assert c.command(M.MAV_CMD_DO_SET_MODE, 1, px4.MAIN_OFFBOARD).result == M.MAV_RESULT_TEMPORARILY_REJECTED
         finally:
             c.close()
 
 
 def test_offboard_needs_a_recent_setpoint_and_a_valid_estimate_not_a_stream() -> None:
-    """PX4 (commander offboardCheck.cpp): the last setpoint within COM_OF_LOSS_T (1 s) and the
-    estimate it needs valid; else DO_SET_MODE is TEMPORARILY_REJECTED (Commander.cpp)."""
+    """PX4 (commander offboardCheck.cpp): armed, the last setpoint within COM_OF_LOSS_T (1 s) and
+    the estimate it needs valid; else DO_SET_MODE is TEMPORARILY_REJECTED (Commander.cpp).
+    (Disarmed any mode change is taken: tests/test_fake_px4_commander.py.)"""
     base, main = 1, px4.OFFBOARD[0]  # MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4's OFFBOARD main mode
-    with FakeInThread(FakeConfig(instance=27, gcs=False, vision=True)) as fake:
+    with FakeInThread(FakeConfig(instance=27, gcs=False)) as fake:
         c = RawClient(27)
         try:
+            _raw_airborne(c, fake)
             assert c.command(M.MAV_CMD_DO_SET_MODE, base, main).result == M.MAV_RESULT_TEMPORARILY_REJECTED  # none yet
             c.velocity_body(0.0)
-            assert (
-                c.command(M.MAV_CMD_DO_SET_MODE, base, main).result == M.MAV_RESULT_TEMPORARILY_REJECTED
-            )  # no estimate
-            for _ in range(10):  # mocap arrives: the local position (and velocity) estimate is valid
-                c.send(c.mav.vision_position_estimate_encode(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
-                time.sleep(0.03)
-            time.sleep(1.2)  # ... but the one setpoint is now older than COM_OF_LOSS_T
-            c.send(c.mav.vision_position_estimate_encode(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+            time.sleep(1.2)  # the one setpoint is now older than COM_OF_LOSS_T
             assert c.command(M.MAV_CMD_DO_SET_MODE, base, main).result == M.MAV_RESULT_TEMPORARILY_REJECTED
-            c.send(c.mav.vision_position_estimate_encode(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
-            c.velocity_body(0.0)  # one fresh setpoint is enough
+            c.velocity_body(0.0)  # one fresh setpoint is enough: no stream asked for
             assert c.command(M.MAV_CMD_DO_SET_MODE, base, main).result == M.MAV_RESULT_ACCEPTED
             assert fake.mode == px4.OFFBOARD
         finally:

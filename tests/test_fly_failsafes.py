@@ -117,8 +117,12 @@ def test_pose_lost_means_hold(tmp_path: Path) -> None:
     node, fake, rc = asyncio.run(fly_one(tmp_path, 34, during=during, pose="mocap", forward_mocap=True))
     assert node.mocap.forwarded > 50  # it armed at all only because the pose reached PX4's EKF
     assert rc == 1 and node.result.startswith("aborted: pose lost")
+    # The same mocap fed PX4's EKF, which dead-reckons for EKF2_NOAID_TOUT (5 s): at the abort
+    # (1.8 s) its position is still valid, so PX4 takes Hold.
     assert fake.mode == px4.HOLD
-    assert any("pose lost" in e for e in events(tmp_path / "uav1.csv"))
+    log = events(tmp_path / "uav1.csv")
+    assert any("pose lost" in e for e in log)
+    assert "setpoints stopped, Hold commanded" in log, log[-5:]
 
 
 def test_watchdog_holds_a_stalled_loop_within_half_a_second(tmp_path: Path) -> None:

@@ -12,7 +12,8 @@
   No executor: a thread hop cost 120 us of CPU per tick, and a shared pool, busy with slow
   awaited calls elsewhere (parameter time-outs), once stalled the setpoints for 9 s.
 - Everything else (arm, takeoff, modes, params) uses the asyncio plugins.
-- ``hold_now()`` is safe to call from any thread: the watchdog uses it when the loop is stuck.
+- ``hold_now()`` is safe to call from any thread: the watchdog uses it when the loop is stuck. It
+  stops MAVSDK's setpoint stream before asking for Hold.
 - MAVSDK's own log lines go to Python's ``mavsdk`` logger (``mavsdk.logging.log_subscribe``)
   instead of its console printer: plain text in the log files (no terminal colour codes), its
   debug lines below the INFO level the companion logs at.
@@ -207,11 +208,19 @@ class Autopilot:
         """Offboard start on the same plugin instance that holds our setpoint (raises OffboardError)."""
         await asyncio.get_running_loop().run_in_executor(None, self._sync_offboard.start)
 
-    def hold_now(self) -> bool:
-        """Command Hold from any thread (the watchdog's path). True if the autopilot accepted."""
+    def hold_now(self) -> str:
+        """Stop the setpoint stream and command Hold, from any thread (the watchdog's path).
+
+        MAVSDK re-sends the last setpoint at 20 Hz by itself; ``Offboard.stop()`` ends that first
+        and then asks for Hold (MAVSDK ``offboard_impl.cpp``, ``stop``). So even when PX4 refuses
+        Hold (armed, Hold needs a position estimate: with mocap gone it has none) no stale
+        setpoint keeps the offboard signal alive: PX4's own failsafe (COM_OBL_RC_ACT and its
+        fallbacks) takes the UAV and cannot fall back into OFFBOARD when the pose returns.
+        Returns "" when Hold was accepted, else why not (for the flight log).
+        """
         with self._hold_lock:
             try:
-                self._sync_action.hold()
-                return True
-            except Exception:  # noqa: BLE001 - a dead link must not kill the watchdog
-                return False
+                self._sync_offboard.stop()
+                return ""
+            except Exception as exc:  # noqa: BLE001 - a dead link must not kill the watchdog
+                return str(exc) or type(exc).__name__

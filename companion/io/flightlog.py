@@ -92,6 +92,7 @@ EVENT_CODES: tuple[tuple[str, str], ...] = (
     ("warning", "warning"),
     ("not converging", "not_converging"),
     ("avoidance", "avoidance"),  # the barrier filter took over the yaw rate, or let it go
+    ("setpoints stopped", "hold"),  # the abort's Hold: commanded, or refused (PX4's failsafe has it)
 )
 WARNING_CODES = frozenset({"pose_stale", "pose_lost", "warning", "not_converging", "fault", "clock"})
 

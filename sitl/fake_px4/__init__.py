@@ -9,9 +9,11 @@ a ground-station link from 18570+I to 14550. What it reproduces:
   ATTITUDE, ATTITUDE_QUATERNION (50 Hz default, SET_MESSAGE_INTERVAL honoured);
   AUTOPILOT_VERSION and HOME_POSITION on request; PING and TIMESYNC answered.
 - Parameters (read, set, list) with PX4 types, ints byte-wise.
-- COMMAND_LONG / COMMAND_INT, each acknowledged: arm/disarm (denied when prearm fails),
-  NAV_TAKEOFF to MIS_TAKEOFF_ALT, NAV_LAND, DO_SET_MODE, REQUEST_MESSAGE, SET_MESSAGE_INTERVAL;
-  anything else UNSUPPORTED.
+- COMMAND_LONG / COMMAND_INT, each acknowledged as PX4's commander answers it
+  (``src/modules/commander/Commander.cpp``): arm/disarm (a refusal TEMPORARILY_REJECTED),
+  NAV_TAKEOFF to MIS_TAKEOFF_ALT, NAV_LAND, DO_SET_MODE (mode changes as UserModeIntention.cpp
+  allows them), REQUEST_MESSAGE, SET_MESSAGE_INTERVAL; anything else UNSUPPORTED. Auto-disarm
+  after landing (COM_DISARM_LAND) and without a takeoff (COM_DISARM_PRFLT).
 - OFFBOARD as PX4 grants it: a setpoint arrived within COM_OF_LOSS_T and the estimate it needs is
   valid (local position for a position setpoint, local velocity for a velocity one), else
   TEMPORARILY_REJECTED (PX4: ``src/modules/commander/HealthAndArmingChecks/checks/

@@ -3,15 +3,28 @@
 - OFFBOARD as PX4 grants it: a setpoint arrived within COM_OF_LOSS_T and the estimate it needs is
   valid (``src/modules/commander/HealthAndArmingChecks/checks/offboardCheck.cpp``); no time of
   streaming is asked for.
-- Offboard loss: no setpoint for COM_OF_LOSS_T -> the COM_OBL_RC_ACT action
-  (``src/modules/commander/failsafe/framework.cpp`` and ``failsafe.cpp``; the mapping is in
-  ``sitl.px4.OBL_ACTIONS``).
+- Offboard loss: no setpoint for COM_OF_LOSS_T, or no valid estimate for it -> the COM_OBL_RC_ACT
+  action, fallen through to a mode that can run (``src/modules/commander/failsafe/framework.cpp``
+  and ``failsafe.cpp``; ``sitl.px4.OBL_ACTIONS``, ``FAILSAFE_FALLBACK``). Not modelled: the
+  return to OFFBOARD once the signal is back (PX4 clears the failsafe; MAVSDK has stopped its
+  stream by then, having seen the mode change in the heartbeat).
+- Mode changes as ``src/modules/commander/UserModeIntention.cpp`` (``change``) allows them: any
+  mode while disarmed (OFFBOARD with no setpoint too; arming in it is then refused); armed, only
+  a mode whose requirements hold (``sitl.px4.MODE_REQUIREMENTS``, PX4's
+  ``ModeUtil/mode_requirements.cpp``). After a disarm the mode returns to the last one asked for
+  that allows arming and is not Takeoff (``onDisarm``).
+- Arming (``Commander::arm``): the pre-arm checks and the current mode's requirements must hold
+  and the mode must allow arming (Land and RTL do not); from MAVLink the checks run even when
+  forced. Disarming (``Commander::disarm``): only landed (or maybe landed), unless forced.
 - Landed state (EXTENDED_SYS_STATE): on ground, taking off, in air, landing
-  (``src/modules/land_detector``); auto-disarm COM_DISARM_LAND seconds after landing.
+  (``src/modules/land_detector``). Auto-disarm (``Commander::handleAutoDisarm``), in any mode:
+  COM_DISARM_LAND s on the ground after a takeoff since arming; COM_DISARM_PRFLT s after arming
+  when it never took off.
 - SET_POSITION_TARGET_LOCAL_NED in the frames and type masks MAVSDK uses (local NED and body
   NED/FRD; position or velocity, yaw rate); anything else rejected and counted.
 - VISION_POSITION_ESTIMATE / ODOMETRY: with ``vision = True`` (no GPS) the local position is
-  valid only while they arrive (0.5 s), as with EKF2 fed by mocap.
+  valid once they arrive and for EKF2_NOAID_TOUT (5 s) of dead-reckoning after the last one, as
+  with EKF2 fed by mocap.
 """
 
 from __future__ import annotations
@@ -36,18 +49,53 @@ class Commander:
 
     @property
     def local_position_valid(self) -> bool:
+        """With mocap as the only aiding (``vision``): valid from the first sample until
+        EKF2_NOAID_TOUT (5 s) of dead-reckoning after the last one (EKF2's
+        ``src/modules/ekf2/EKF/ekf_helper.cpp``, ``updateHorizontalDeadReckoningstatus``)."""
         if self.cfg.vision:
-            return self.now() - self.last_vision_s < 0.5
+            return self.now() - self.last_vision_s < int(self.params["EKF2_NOAID_TOUT"].value) * 1e-6
         return True
 
     @property
     def prearm_ok(self) -> bool:
         return self.local_position_valid
 
+    def can_run(self, mode: tuple[int, int]) -> bool:
+        """The mode's requirements hold now (HealthAndArmingChecks ``canRun``)."""
+        req = px4.MODE_REQUIREMENTS.get(mode)
+        if req is None or req.mission:
+            return False
+        if req.local_position and not self.local_position_valid:
+            return False
+        return not (req.offboard_signal and not self._offboard_available())
+
+    def can_arm(self) -> bool:
+        """``canArm(nav_state)``: the pre-arm checks, the mode's requirements, a mode that allows it."""
+        req = px4.MODE_REQUIREMENTS.get(self.mode)
+        return self.prearm_ok and self.can_run(self.mode) and not (req is not None and req.prevents_arming)
+
+    def change_mode(self, mode: tuple[int, int], why: str) -> bool:
+        """A requested mode change (UserModeIntention ``change``): always while disarmed, armed only
+        into a mode that can run. Returns whether it was taken."""
+        if self.armed and not self.can_run(mode):
+            return False
+        self.set_mode(mode, why)
+        return True
+
+    def disarm(self, why: str) -> None:
+        """Disarm; the mode goes back to the last one asked for that allows arming (``onDisarm``)."""
+        self.armed = False
+        self.taken_off_since_arming = False
+        self.disarms.append(why)
+        self.set_mode(self.mode_after_disarm, why)
+
     def set_mode(self, mode: tuple[int, int], why: str) -> None:
         if mode != self.mode:
             self.mode_log.append((self.now(), px4.mode_name(mode), why))
         self.mode = mode
+        req = px4.MODE_REQUIREMENTS.get(mode)
+        if mode != px4.TAKEOFF and req is not None and not req.prevents_arming:
+            self.mode_after_disarm = mode
         s = self.vehicle.state
         if mode in (px4.HOLD, px4.POSCTL):
             self.hold_ned = (s.n_m, s.e_m, min(s.d_m, 0.0))
@@ -117,6 +165,33 @@ class Commander:
             sp.hold_n, sp.hold_e, sp.hold_d = msg.x, msg.y, msg.z
         return sp
 
+    def _failsafe_mode(self) -> tuple[int, int]:
+        """The offboard-loss failsafe (COM_OBL_RC_ACT), fallen through to a mode that can run.
+
+        PX4's ``offboardCheck.cpp`` counts the offboard signal lost when the setpoint is older
+        than COM_OF_LOSS_T *or* the estimate it needs is invalid; ``failsafe.cpp``
+        (``checkModeFallback``) and ``framework.cpp`` then fall Position -> Altitude -> Stabilized
+        and Hold -> Return -> Land -> Descend (``sitl.px4.FAILSAFE_FALLBACK``). Mocap lost under
+        OFFBOARD thus ends in Altitude mode (default COM_OBL_RC_ACT 0), or Descend (4, 5).
+        """
+        mode = px4.OBL_ACTIONS.get(int(self.params["COM_OBL_RC_ACT"].value), px4.POSCTL)
+        while not self.can_run(mode) and mode in px4.FAILSAFE_FALLBACK:
+            mode = px4.FAILSAFE_FALLBACK[mode]
+        return mode
+
+    def _auto_disarm(self, now: float) -> None:
+        """Commander ``handleAutoDisarm``: landed COM_DISARM_LAND s after a takeoff (any mode), or
+        COM_DISARM_PRFLT s after arming without one (a parameter <= 0 turns its rule off)."""
+        if not self.armed:
+            return
+        land_s = float(self.params["COM_DISARM_LAND"].value)
+        preflight_s = float(self.params["COM_DISARM_PRFLT"].value)
+        if self.taken_off_since_arming:
+            if land_s > 0 and self.landed == LANDED_ON_GROUND and now - self.landed_since_s > land_s:
+                self.disarm("auto disarm: landed")
+        elif preflight_s > 0 and now - self.armed_since_s > preflight_s:
+            self.disarm("auto disarm: no takeoff since arming")
+
     def _on_vision_position_estimate(self, msg) -> None:
         if all(math.isfinite(v) for v in (msg.x, msg.y, msg.z)):
             self.last_vision_s = self.now()
@@ -140,13 +215,10 @@ class Commander:
     def _update(self, now: float, dt: float) -> None:
         """Mode logic and one vehicle step."""
         s = self.vehicle.state
-        if (
-            self.mode == px4.OFFBOARD
-            and self.setpoint_times
-            and now - self.setpoint_times[-1] > float(self.params["COM_OF_LOSS_T"].value)
-        ):
-            action = px4.OBL_ACTIONS.get(int(self.params["COM_OBL_RC_ACT"].value), px4.HOLD)
-            self.set_mode(action, "offboard setpoints lost")
+        if self.mode == px4.OFFBOARD and self.armed and not self._offboard_available():
+            stale = not self.setpoint_times or now - self.setpoint_times[-1] > float(self.params["COM_OF_LOSS_T"].value)
+            why = "offboard setpoints lost" if stale else "offboard: no valid estimate for the setpoint"
+            self.set_mode(self._failsafe_mode(), why)
         sp = Setpoint(yaw_rate=0.0)
         if self.mode == px4.OFFBOARD and self.offboard_sp is not None:
             sp = self.offboard_sp  # a body-frame one turns with the nose (sitl.vehicle)
@@ -184,14 +256,9 @@ class Commander:
             s.d_m = 0.0
         if not on_ground and self.landed == LANDED_ON_GROUND:
             self.landed = LANDED_TAKEOFF if self.mode == px4.TAKEOFF else LANDED_IN_AIR
-        if (
-            self.armed
-            and self.landed == LANDED_ON_GROUND
-            and self.mode == px4.LAND
-            and self.landed_since_s is not None
-            and now - self.landed_since_s > float(self.params["COM_DISARM_LAND"].value)
-        ):
-            self.armed = False
+        if self.armed and self.landed != LANDED_ON_GROUND:
+            self.taken_off_since_arming = True
+        self._auto_disarm(now)
         self.vehicle.step(dt, sp, on_ground)
         if s.d_m > 0.0:
             s.d_m, s.vd = 0.0, 0.0

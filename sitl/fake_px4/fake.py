@@ -69,6 +69,10 @@ class FakePX4(Link, ParamsCommands, Commander, Telemetry):
         self.setpoint_times: deque[float] = deque(maxlen=200)
         self.last_vision_s = -math.inf
         self.landed_since_s: float | None = None
+        self.armed_since_s = -math.inf
+        self.taken_off_since_arming = False  # Commander's _have_taken_off_since_arming
+        self.disarms: list[str] = []  # why each disarm happened (command, auto disarm: ...)
+        self.mode_after_disarm = px4.HOLD  # UserModeIntention's _nav_state_after_disarming (boot: Hold)
         self.rates_hz = dict(DEFAULT_RATES_HZ)
         self.next_send: dict[int, float] = {}
         self.counters: Counter = Counter()  # received messages by type, rejections by reason

@@ -8,10 +8,12 @@ without an answer; any other PARAM_SET is stored (no range or NaN test there) an
 
 Every command is acknowledged (COMMAND_ACK); what PX4's commander
 (``src/modules/commander/Commander.cpp``, ``handle_command``) accepts, denies or does not support,
-the fake answers alike: arm (denied when a pre-arm check fails), disarm (denied in the air
-unless forced with 21196), NAV_TAKEOFF, NAV_LAND, NAV_RETURN_TO_LAUNCH, DO_SET_MODE (OFFBOARD
-TEMPORARILY_REJECTED when its requirement fails), SET_MESSAGE_INTERVAL, REQUEST_MESSAGE;
-anything else UNSUPPORTED.
+the fake answers alike: arm (TEMPORARILY_REJECTED when a pre-arm check or the mode's
+requirement fails), disarm (TEMPORARILY_REJECTED in the air unless forced with 21196),
+NAV_TAKEOFF, NAV_LAND, NAV_RETURN_TO_LAUNCH and DO_SET_MODE (a mode change, TEMPORARILY_REJECTED
+when armed and the mode cannot run; see ``commander.py``), SET_MESSAGE_INTERVAL,
+REQUEST_MESSAGE; anything else UNSUPPORTED. Modes PX4 has and the fake does not fly (Follow Me,
+Precision Land, external modes) are refused.
 """
 
 from __future__ import annotations
@@ -26,6 +28,8 @@ from sitl.fake_px4.telemetry import DEFAULT_RATES_HZ
 
 M = mavlink
 COMPONENT_ID = 1  # MAV_COMP_ID_AUTOPILOT1: PX4's autopilot component
+ARM, DISARM = 1, 0  # ARM_DISARM param1 (vehicle_command ARMING_ACTION_*)
+FORCE_CODE = 21196  # ARM_DISARM param2: forced
 
 
 def _param_id(raw: bytes | str) -> str:
@@ -94,6 +98,33 @@ class ParamsCommands:
         value, ptype = px4.param_wire(self.params[name])
         self.send(self.mav.param_value_encode(name.encode(), value, ptype, len(self.params), index))
 
+    def _arm_disarm(self, p: tuple) -> int:
+        """``Commander::arm`` / ``disarm`` and their ACKs: param1 rounds to 1 (arm) or 0 (disarm),
+        anything else is UNSUPPORTED; a refusal is TEMPORARILY_REJECTED; arming when armed or
+        disarming when disarmed is ACCEPTED. From MAVLink the arming checks run even with the
+        force code 21196 (``arm(reason, from_external || !forced)``); it forces a disarm only."""
+        action = round(p[0]) if math.isfinite(p[0]) else -1
+        forced = math.isfinite(p[1]) and round(p[1]) == FORCE_CODE
+        if action == ARM:
+            if self.armed:
+                return M.MAV_RESULT_ACCEPTED
+            if not self.can_arm():
+                return M.MAV_RESULT_TEMPORARILY_REJECTED
+            self.armed = True
+            self.armed_since_s = self.landed_since_s = self.now()
+            self.taken_off_since_arming = False
+            if self.mode == px4.TAKEOFF:  # takeoff asked for while disarmed: it goes now
+                self.landed = LANDED_TAKEOFF
+            return M.MAV_RESULT_ACCEPTED
+        if action == DISARM:
+            if not self.armed:
+                return M.MAV_RESULT_ACCEPTED
+            if self.landed != LANDED_ON_GROUND and not forced:
+                return M.MAV_RESULT_TEMPORARILY_REJECTED
+            self.disarm("command")
+            return M.MAV_RESULT_ACCEPTED
+        return M.MAV_RESULT_UNSUPPORTED
+
     def _on_command_int(self, msg) -> None:
         self._command(msg, msg.command, (msg.param1, msg.param2, msg.param3, msg.param4, msg.x, msg.y, msg.z))
 
@@ -111,44 +142,36 @@ class ParamsCommands:
             self._send_now(M.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
 
     def _run_command(self, command: int, p: tuple) -> int:
-        ok, denied, temp = M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_DENIED, M.MAV_RESULT_TEMPORARILY_REJECTED
+        """One command's result, as ``Commander::handle_command`` gives it (PX4's commander)."""
+        ok, temp = M.MAV_RESULT_ACCEPTED, M.MAV_RESULT_TEMPORARILY_REJECTED
         if command == M.MAV_CMD_COMPONENT_ARM_DISARM:
-            if p[0] >= 0.5:
-                if not self.prearm_ok:
-                    return denied
-                self.armed = True
-                self.landed_since_s = self.now()
-                return ok
-            forced = abs(p[1] - 21196) < 0.5
-            if self.landed != LANDED_ON_GROUND and not forced:
-                return denied
-            self.armed = False
-            return ok
+            return self._arm_disarm(p)
         if command == M.MAV_CMD_NAV_TAKEOFF:
-            if not self.armed:
-                return denied
-            self.takeoff_alt_m = float(self.params["MIS_TAKEOFF_ALT"].value)
             s = self.vehicle.state
-            self.hold_ned = (s.n_m, s.e_m, -self.takeoff_alt_m)
-            self.landed = LANDED_TAKEOFF
-            self.set_mode(px4.TAKEOFF, "command")
+            alt = float(p[6]) if math.isfinite(p[6]) else float(self.params["MIS_TAKEOFF_ALT"].value)
+            if not self.change_mode(px4.TAKEOFF, "command"):
+                return temp
+            self.takeoff_alt_m = alt
+            self.hold_ned = (s.n_m, s.e_m, -alt)
+            if self.armed and self.landed == LANDED_ON_GROUND:
+                self.landed = LANDED_TAKEOFF
             return ok
         if command == M.MAV_CMD_NAV_LAND:
-            self.set_mode(px4.LAND, "command")
-            return ok
+            return ok if self.change_mode(px4.LAND, "command") else temp
         if command == M.MAV_CMD_NAV_RETURN_TO_LAUNCH:
-            self.set_mode(px4.RTL, "command")
-            return ok
+            return ok if self.change_mode(px4.RTL, "command") else temp
         if command == M.MAV_CMD_DO_SET_MODE:
-            mode = (int(p[1]), int(p[2]) if int(p[1]) == px4.MAIN_AUTO else 0)
-            if mode not in px4.MODE_NAMES:
-                return denied
-            if mode == px4.OFFBOARD:
-                if self.faults.refuse_offboard or not self._offboard_available():
-                    return temp
+            mode = px4.mode_from_set_mode(int(p[0]), int(p[1]), int(p[2]))
+            if mode == px4.NOT_CHANGED:
+                return ok
+            if mode == px4.REJECTED or mode not in px4.MODE_REQUIREMENTS:  # or one the fake does not fly
+                return temp
+            if mode == px4.OFFBOARD and self.faults.refuse_offboard:
+                return temp
             if mode == px4.TAKEOFF:
-                return self._run_command(M.MAV_CMD_NAV_TAKEOFF, p)
-            self.set_mode(mode, "command")
+                return self._run_command(M.MAV_CMD_NAV_TAKEOFF, (math.nan,) * 7)
+            if not self.change_mode(mode, "command"):
+                return temp
             if mode == px4.OFFBOARD:
                 self.offboard_sp = self._pending_sp
             return ok
@@ -163,7 +186,7 @@ class ParamsCommands:
             self.next_send.pop(msg_id, None)
             return ok
         if command == M.MAV_CMD_REQUEST_MESSAGE:
-            return ok if int(p[0]) in self._builders() else denied
+            return ok if int(p[0]) in self._builders() else M.MAV_RESULT_DENIED
         if command in (M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, M.MAV_CMD_REQUEST_PROTOCOL_VERSION):
             return ok
         return M.MAV_RESULT_UNSUPPORTED
