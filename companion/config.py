@@ -34,17 +34,18 @@ class ConfigError(ValueError):
     """A mission config problem, one line, naming the field."""
 
 
-def doc(default: Any, text: str) -> Any:
-    """A config key's default and the line that documents it (README's table is made from it)."""
-    return knob(default, text, low=None)
+def doc(default: Any, text: str, low: float | None = None, strict: bool = False) -> Any:
+    """A config key's default, the line that documents it (README's table is made from it) and its
+    lower bound (``strict``: the bound itself refused; None: no bound, or a None value unchecked)."""
+    return knob(default, text, low=low, strict=strict)
 
 
 @dataclass(frozen=True)
 class Mission:
     name: str = doc("mission", "label in reports and the Zenoh keys")
-    altitude_m: float = doc(1.0, "flight altitude (SITL and flight)")
-    arrival_radius_m: float = doc(0.05, "R: a UAV within R of its target has arrived")
-    spread_tolerance_s: float = doc(0.1, "`ok` needs `spread_s` at most this")
+    altitude_m: float = doc(1.0, "flight altitude (SITL and flight)", low=0.0, strict=True)
+    arrival_radius_m: float = doc(0.05, "R: a UAV within R of its target has arrived", low=0.0, strict=True)
+    spread_tolerance_s: float = doc(0.1, "`ok` needs `spread_s` at most this", low=0.0, strict=True)
 
 
 @dataclass(frozen=True)
@@ -66,17 +67,17 @@ class Comms:
 
     graph: str = doc("ring", "`ring`, `chain`, `complete` or `edges`")
     edges: tuple[tuple[int, int], ...] = doc((), 'with `graph = "edges"`: `[[id, id], ...]` (undirected)')
-    delay_s: float = doc(0.0, "simulator: per-link delay")
-    jitter_s: float = doc(0.0, "simulator: extra uniform delay")
+    delay_s: float = doc(0.0, "simulator: per-link delay", low=0.0)
+    jitter_s: float = doc(0.0, "simulator: extra uniform delay", low=0.0)
     loss: float = doc(0.0, "simulator: drop probability")
-    peer_timeout_s: float = doc(1.0, "a neighbour silent this long leaves the max")
-    max_plausible_s: float = doc(600.0, "no peer can make the team wait longer")
+    peer_timeout_s: float = doc(1.0, "a neighbour silent this long leaves the max", low=0.0, strict=True)
+    max_plausible_s: float = doc(600.0, "no peer can make the team wait longer", low=0.0, strict=True)
     auth: str = doc("ed25519", 'sign and verify every peer and mocap message; `"none"`: unsigned (says so in the log)')
     keys_dir: str = doc(
         "", "the team's key directory (`companion keys`), relative to the mission file; `fly --keys` wins"
     )
-    shim_delay_s: float = doc(0.0, "fault injection in `fly`'s peer adapter (SITL, tests): inbound delay")
-    shim_jitter_s: float = doc(0.0, "... uniform jitter on top")
+    shim_delay_s: float = doc(0.0, "fault injection in `fly`'s peer adapter (SITL, tests): inbound delay", low=0.0)
+    shim_jitter_s: float = doc(0.0, "... uniform jitter on top", low=0.0)
     shim_loss: float = doc(0.0, "... loss probability")
 
 
@@ -92,10 +93,12 @@ class Vehicle:
     """
 
     yaw_rate_lag_s: float | None = doc(
-        None, "the team's *belief* (optional): the prior of the course identification; unset: 0.3 s"
+        None, "the team's *belief* (optional): the prior of the course identification; unset: 0.3 s", low=0.0
     )
-    velocity_lag_s: float | None = doc(None, "belief: the velocity loop's lag (the setpoint's lead starts from it)")
-    dead_time_s: float | None = doc(None, "belief: the course response's dead time")
+    velocity_lag_s: float | None = doc(
+        None, "belief: the velocity loop's lag (the setpoint's lead starts from it)", low=0.0
+    )
+    dead_time_s: float | None = doc(None, "belief: the course response's dead time", low=0.0)
 
     def velocity_prior_s(self) -> float:
         """The velocity-loop lag the identification (and the setpoint's lead) starts from."""
@@ -125,29 +128,29 @@ class Plant:
     """
 
     model: str = doc("first_order", "what the simulators fly (never read by `fly`): `first_order` or `px4`")
-    yaw_rate_lag_s: float = doc(0.2, "the yaw-rate loop's first-order lag (0 and 0: the paper's unicycle)")
-    velocity_lag_s: float = doc(0.2, "`first_order`: the velocity vector's first-order lag")
-    vel_p_1_s: float = doc(1.8, "`px4`: MPC_XY_VEL_P_ACC")
-    vel_i_1_s2: float = doc(0.4, "`px4`: MPC_XY_VEL_I_ACC")
-    vel_d: float = doc(0.2, "`px4`: MPC_XY_VEL_D_ACC")
-    acc_max_m_s2: float = doc(3.0, "`px4`: MPC_ACC_HOR")
-    jerk_max_m_s3: float = doc(8.0, "`px4`: MPC_JERK_MAX")
-    tilt_lag_s: float = doc(0.1, "`px4`: the attitude's response")
-    yaw_rate_max_rad_s: float = doc(3.490659, "MC_YAWRATE_MAX (200 deg/s)")
+    yaw_rate_lag_s: float = doc(0.2, "the yaw-rate loop's first-order lag (0 and 0: the paper's unicycle)", low=0.0)
+    velocity_lag_s: float = doc(0.2, "`first_order`: the velocity vector's first-order lag", low=0.0)
+    vel_p_1_s: float = doc(1.8, "`px4`: MPC_XY_VEL_P_ACC", low=0.0, strict=True)
+    vel_i_1_s2: float = doc(0.4, "`px4`: MPC_XY_VEL_I_ACC", low=0.0)
+    vel_d: float = doc(0.2, "`px4`: MPC_XY_VEL_D_ACC", low=0.0)
+    acc_max_m_s2: float = doc(3.0, "`px4`: MPC_ACC_HOR", low=0.0, strict=True)
+    jerk_max_m_s3: float = doc(8.0, "`px4`: MPC_JERK_MAX", low=0.0, strict=True)
+    tilt_lag_s: float = doc(0.1, "`px4`: the attitude's response", low=0.0)
+    yaw_rate_max_rad_s: float = doc(3.490659, "MC_YAWRATE_MAX (200 deg/s)", low=0.0, strict=True)
     wind_east_m_s: float = doc(0.0, "steady wind, east")
     wind_north_m_s: float = doc(0.0, "steady wind, north")
-    gust_m_s: float = doc(0.0, "Ornstein-Uhlenbeck gusts: standard deviation")
-    gust_tau_s: float = doc(2.0, "... and correlation time")
-    pose_noise_m: float = doc(0.0, "Gaussian noise on the position the law sees")
-    heading_noise_rad: float = doc(0.0, "... and on the course")
+    gust_m_s: float = doc(0.0, "Ornstein-Uhlenbeck gusts: standard deviation", low=0.0)
+    gust_tau_s: float = doc(2.0, "... and correlation time", low=0.0, strict=True)
+    pose_noise_m: float = doc(0.0, "Gaussian noise on the position the law sees", low=0.0)
+    heading_noise_rad: float = doc(0.0, "... and on the course", low=0.0)
 
 
 @dataclass(frozen=True)
 class Sim:
     """The kinematic simulator (``companion sim``)."""
 
-    dt_s: float = doc(0.001, "simulator step")
-    t_max_s: float = doc(60.0, "time limit")
+    dt_s: float = doc(0.001, "simulator step", low=0.0, strict=True)
+    t_max_s: float = doc(60.0, "time limit", low=0.0, strict=True)
     seed: int = doc(0, "random seed (noise, losses, the generator)")
 
 
@@ -159,30 +162,34 @@ class Avoidance:
     method: str = doc(
         "paper", '`"paper"`: both turn left at full rate (Sim 3, the simulator only); `"cbf"`: the barrier filter'
     )
-    disk_radius_m: float = doc(0.5, "r_c; two UAVs are apart while more than 2 r_c apart")
-    trigger_distance_m: float = doc(0.0, "`paper`: d_s; 0: 1.1 x the paper's bound")
-    gamma_per_s: float = doc(1.0, "`cbf`: how fast the barrier may fall (larger: later, harder swerves)")
-    margin_m: float = doc(0.1, "`cbf`: added to 2 r_c for the sampled loop and the response lag")
-    range_s: float = doc(2.0, "`cbf`: the horizon: a pair that would come too close within it is steered apart")
+    disk_radius_m: float = doc(0.5, "r_c; two UAVs are apart while more than 2 r_c apart", low=0.0, strict=True)
+    trigger_distance_m: float = doc(0.0, "`paper`: d_s; 0: 1.1 x the paper's bound", low=0.0)
+    gamma_per_s: float = doc(
+        1.0, "`cbf`: how fast the barrier may fall (larger: later, harder swerves)", low=0.0, strict=True
+    )
+    margin_m: float = doc(0.1, "`cbf`: added to 2 r_c for the sampled loop and the response lag", low=0.0)
+    range_s: float = doc(
+        2.0, "`cbf`: the horizon: a pair that would come too close within it is steered apart", low=0.0, strict=True
+    )
 
 
 @dataclass(frozen=True)
 class Flight:
     """The per-UAV program (``companion fly``): lifecycle, failsafes, setpoint shaping."""
 
-    pose_timeout_s: float = doc(0.3, "a pose older than this: hover in place, the team waits")
-    pose_lost_s: float = doc(1.5, "hovering without a pose this long: abort (Hold)")
-    link_timeout_s: float = doc(1.0, "no autopilot telemetry this long: abort, withdraw")
-    max_clock_offset_s: float = doc(0.05, "a peer clock this far off (chrony): refuse to start")
-    watchdog_s: float = doc(0.4, "no fresh setpoint this long: the watchdog commands Hold")
-    start_delay_s: float = doc(3.0, "the agreed start is this long after the last UAV was ready")
-    ready_timeout_s: float = doc(120.0, "abort if the team is not ready by then")
-    offboard_retries: int = doc(5, "offboard start attempts before aborting")
+    pose_timeout_s: float = doc(0.3, "a pose older than this: hover in place, the team waits", low=0.0, strict=True)
+    pose_lost_s: float = doc(1.5, "hovering without a pose this long: abort (Hold)", low=0.0, strict=True)
+    link_timeout_s: float = doc(1.0, "no autopilot telemetry this long: abort, withdraw", low=0.0, strict=True)
+    max_clock_offset_s: float = doc(0.05, "a peer clock this far off (chrony): refuse to start", low=0.0, strict=True)
+    watchdog_s: float = doc(0.4, "no fresh setpoint this long: the watchdog commands Hold", low=0.0, strict=True)
+    start_delay_s: float = doc(3.0, "the agreed start is this long after the last UAV was ready", low=0.0)
+    ready_timeout_s: float = doc(120.0, "abort if the team is not ready by then", low=0.0, strict=True)
+    offboard_retries: int = doc(5, "offboard start attempts before aborting", low=1)
     land_on_arrival: bool = doc(True, "after the arrival: Hold, then Land")
-    altitude_gain: float = doc(1.0, "down velocity = gain x (z - altitude), clipped")
-    max_climb_m_s: float = doc(0.5, "... to this climb or sink rate")
-    takeoff_timeout_s: float = doc(30.0, "the takeoff must reach the altitude within this")
-    max_flight_s: float = doc(120.0, "abort (Hold) if no arrival by then")
+    altitude_gain: float = doc(1.0, "down velocity = gain x (z - altitude), clipped", low=0.0, strict=True)
+    max_climb_m_s: float = doc(0.5, "... to this climb or sink rate", low=0.0, strict=True)
+    takeoff_timeout_s: float = doc(30.0, "the takeoff must reach the altitude within this", low=0.0, strict=True)
+    max_flight_s: float = doc(120.0, "abort (Hold) if no arrival by then", low=0.0, strict=True)
     zenoh_port_base: int = doc(7450, "`replay` wiring: UAV index i listens on tcp/127.0.0.1:base+i")
 
 
@@ -201,7 +208,7 @@ class Arena:
     y_min_m: float | None = doc(None, "... likewise")
     y_max_m: float | None = doc(None, "... likewise")
     z_max_m: float | None = doc(None, "unset: the mission altitude + 2 m")
-    margin_m: float | None = doc(None, "unset: 3 rho_max + 1 m (the turns at the start, the holding circles)")
+    margin_m: float | None = doc(None, "unset: 3 rho_max + 1 m (the turns at the start, the holding circles)", low=0.0)
 
 
 @dataclass(frozen=True)
@@ -239,16 +246,24 @@ class Mocap:
     origin_z_m: float = doc(0.0, "... likewise")
     yaw_offset_rad: float = doc(0.0, "the mission's x axis is the mocap's turned by this, counter-clockwise")
     latency_s: float = doc(
-        0.0, "the system's latency (its Python driver reports none): each pose is stamped at its arrival minus this"
+        0.0,
+        "the system's latency (its Python driver reports none): each pose is stamped at its arrival minus this",
+        low=0.0,
     )
     max_speed_m_s: float = doc(
-        5.0, "a body farther from its last good pose than this speed allows is a jump (a swap, a reflection)"
+        5.0,
+        "a body farther from its last good pose than this speed allows is a jump (a swap, a reflection)",
+        low=0.0,
+        strict=True,
     )
-    jump_margin_m: float = doc(0.1, "... plus this noise allowance")
+    jump_margin_m: float = doc(0.1, "... plus this noise allowance", low=0.0)
     frozen_s: float = doc(
-        0.25, "a pose repeated bit for bit this long is a held value of an occluded body, not a measurement"
+        0.25,
+        "a pose repeated bit for bit this long is a held value of an occluded body, not a measurement",
+        low=0.0,
+        strict=True,
     )
-    rate_hz: float = doc(0.0, "publish each body at most this often (0: every frame)")
+    rate_hz: float = doc(0.0, "publish each body at most this often (0: every frame)", low=0.0)
 
 
 MOCAP_AXES = ("z_up", "y_up", "ned")
@@ -482,89 +497,50 @@ def _positive(where: str, value: float, strict: bool = True) -> None:
         raise ConfigError(f"{where}: must be {'> 0' if strict else '>= 0'}, got {value!r}")
 
 
+def _bounds(cfg: MissionConfig) -> None:
+    """Every key's lower bound, from its definition (``doc``/``knob`` metadata), in every section."""
+    for section, cls in SECTIONS:
+        values = getattr(cfg, section)
+        for f in fields(cls):
+            low, value = f.metadata.get("low"), getattr(values, f.name)
+            if low is None or value is None:
+                continue
+            strict = f.metadata.get("strict", False)
+            if (value <= low) if strict else (value < low):
+                raise ConfigError(f"{section}.{f.name}: must be {'>' if strict else '>='} {low:g}, got {value!r}")
+
+
 def _validate(cfg: MissionConfig) -> None:
-    m, c, k, v, s, a = cfg.mission, cfg.control, cfg.comms, cfg.vehicle, cfg.sim, cfg.avoidance
-    _positive("mission.arrival_radius_m", m.arrival_radius_m)
-    _positive("mission.spread_tolerance_s", m.spread_tolerance_s)
-    _positive("mission.altitude_m", m.altitude_m)
+    c, k, s, a = cfg.control, cfg.comms, cfg.sim, cfg.avoidance
+    _bounds(cfg)
     if c.law not in LAW_NAMES:
         raise ConfigError(f"control.law: unknown law {c.law!r} (choose from {', '.join(LAW_NAMES)})")
-    for f in fields(Control):  # every knob's bound, from its definition
-        low = f.metadata.get("low")
-        if low is not None:
-            value = getattr(c, f.name)
-            if (value <= low) if f.metadata.get("strict") else (value < low):
-                raise ConfigError(
-                    f"control.{f.name}: must be {'>' if f.metadata['strict'] else '>='} {low:g}, got {value!r}"
-                )
     if c.sync_leave_s < c.sync_enter_s:
         raise ConfigError("control.sync_leave_s: must be >= control.sync_enter_s")
     if k.graph not in GRAPHS:
         raise ConfigError(f"comms.graph: unknown graph {k.graph!r} (choose from {', '.join(GRAPHS)})")
     if k.graph == "edges" and not k.edges:
         raise ConfigError("comms.edges: graph = 'edges' needs a non-empty edge list")
-    for name in ("delay_s", "jitter_s", "shim_delay_s", "shim_jitter_s"):
-        _positive(f"comms.{name}", getattr(k, name), strict=False)
     for name in ("loss", "shim_loss"):
         if not 0.0 <= getattr(k, name) < 1.0:
             raise ConfigError(f"comms.{name}: must be in [0, 1), got {getattr(k, name)!r}")
-    _positive("comms.peer_timeout_s", k.peer_timeout_s)
     if k.auth not in AUTH_MODES:
         raise ConfigError(f"comms.auth: unknown mode {k.auth!r} (choose from {', '.join(AUTH_MODES)})")
-    _positive("comms.max_plausible_s", k.max_plausible_s)
-    for name in ("yaw_rate_lag_s", "velocity_lag_s", "dead_time_s"):
-        if getattr(v, name) is not None:
-            _positive(f"vehicle.{name}", getattr(v, name), strict=False)
     pl = cfg.plant
     if pl.model not in PLANT_MODELS:
         raise ConfigError(f"plant.model: unknown model {pl.model!r} (choose from {', '.join(PLANT_MODELS)})")
-    for name in ("yaw_rate_lag_s", "velocity_lag_s", "tilt_lag_s", "gust_m_s", "pose_noise_m", "heading_noise_rad"):
-        _positive(f"plant.{name}", getattr(pl, name), strict=False)
-    for name in ("vel_p_1_s", "acc_max_m_s2", "jerk_max_m_s3", "yaw_rate_max_rad_s", "gust_tau_s"):
-        _positive(f"plant.{name}", getattr(pl, name))
-    for name in ("vel_i_1_s2", "vel_d"):
-        _positive(f"plant.{name}", getattr(pl, name), strict=False)
-    _positive("sim.dt_s", s.dt_s)
-    _positive("sim.t_max_s", s.t_max_s)
     if c.rate_hz > 0 and 1.0 / c.rate_hz < s.dt_s * (1 - 1e-9):
         raise ConfigError(f"control.rate_hz: period {1.0 / c.rate_hz} s is shorter than sim.dt_s {s.dt_s}")
-    _positive("avoidance.disk_radius_m", a.disk_radius_m)
     f = cfg.flight
-    for name in (
-        "pose_timeout_s",
-        "pose_lost_s",
-        "link_timeout_s",
-        "max_clock_offset_s",
-        "watchdog_s",
-        "ready_timeout_s",
-        "altitude_gain",
-        "max_climb_m_s",
-        "takeoff_timeout_s",
-        "max_flight_s",
-    ):
-        _positive(f"flight.{name}", getattr(f, name))
-    _positive("flight.start_delay_s", f.start_delay_s, strict=False)
     if f.pose_lost_s < f.pose_timeout_s:
         raise ConfigError("flight.pose_lost_s: must be >= flight.pose_timeout_s")
-    if f.offboard_retries < 1:
-        raise ConfigError(f"flight.offboard_retries: must be >= 1, got {f.offboard_retries}")
     if not 1024 <= f.zenoh_port_base <= 65000:
         raise ConfigError(f"flight.zenoh_port_base: must be in 1024..65000, got {f.zenoh_port_base}")
-    if cfg.arena.margin_m is not None:
-        _positive("arena.margin_m", cfg.arena.margin_m, strict=False)
-    _positive("avoidance.trigger_distance_m", a.trigger_distance_m, strict=False)
     if a.method not in AVOIDANCE_METHODS:
         raise ConfigError(f"avoidance.method: unknown {a.method!r} (choose from {', '.join(AVOIDANCE_METHODS)})")
-    for name in ("gamma_per_s", "range_s"):
-        _positive(f"avoidance.{name}", getattr(a, name))
-    _positive("avoidance.margin_m", a.margin_m, strict=False)
     mc = cfg.mocap
     if mc.axes not in MOCAP_AXES:
         raise ConfigError(f"mocap.axes: unknown convention {mc.axes!r} (choose from {', '.join(MOCAP_AXES)})")
-    for name in ("max_speed_m_s", "frozen_s"):
-        _positive(f"mocap.{name}", getattr(mc, name))
-    for name in ("latency_s", "jump_margin_m", "rate_hz"):
-        _positive(f"mocap.{name}", getattr(mc, name), strict=False)
     if not cfg.uavs:
         raise ConfigError("uav: at least one [[uav]] (or a [generator]) is required")
     seen: set[int] = set()
@@ -777,26 +753,34 @@ def _shown(d: Any) -> str:
     return f"{d:g}"
 
 
+def _bound(f: Any) -> str:
+    """A key's lower bound as README shows it (``> 0``, ``>= 0``; blank: none)."""
+    low = f.metadata.get("low")
+    if low is None or f.type in ("bool", bool):
+        return ""
+    return f"{'>' if f.metadata.get('strict') else '>='} {low:g}"
+
+
 def knob_table(cls: type, section: str) -> list[str]:
-    """The README rows of a section's keys, from their definitions (``| key | default | meaning |``)."""
+    """The README rows of a section's keys, from their definitions (``| key | default | bound | meaning |``)."""
     rows = []
     own = cls.__dict__.get("__annotations__", {})  # the section's own fields first, then inherited
     for i, f in enumerate(sorted(fields(cls), key=lambda f: f.name not in own)):
         key = f"`[{section}] {f.name}`" if i == 0 else f"`{f.name}`"
-        rows.append(f"| {key} | {_shown(f.default)} | {f.metadata.get('doc', '')} |")
+        rows.append(f"| {key} | {_shown(f.default)} | {_bound(f)} | {f.metadata.get('doc', '')} |")
     return rows
 
 
 def config_table() -> list[str]:
     """README's whole mission-config table: every section's keys from their definitions, then
     the ``[[uav]]`` tables (required fields, no defaults)."""
-    rows = ["| key | default | meaning |", "|---|---|---|"]
+    rows = ["| key | default | bound | meaning |", "|---|---|---|---|"]
     for name, cls in (*SECTIONS, ("generator", Generator)):
         rows += knob_table(cls, name)
     required = [f for f in fields(Uav) if f.default is MISSING]
-    rows.append(f"| `[[uav]] {', '.join(f.name for f in required)}` | required | one table per UAV |")
+    rows.append(f"| `[[uav]] {', '.join(f.name for f in required)}` | required | | one table per UAV |")
     optional = [f for f in fields(Uav) if f not in required]
-    rows += [f"| `{f.name}` | {_shown(f.default)} | {f.metadata.get('doc', '')} |" for f in optional]
+    rows += [f"| `{f.name}` | {_shown(f.default)} | | {f.metadata.get('doc', '')} |" for f in optional]
     return rows
 
 

@@ -198,3 +198,27 @@ def test_the_readme_config_table_is_made_from_every_sections_definitions() -> No
         from_dict(mutate(lambda d: d["control"].update(loiter_radius_rho=2.0)))
     with pytest.raises(ConfigError, match="control.k_theta: must be > 0"):
         from_dict(mutate(lambda d: d["control"].update(k_theta=0.0)))
+
+
+def _bounded_keys() -> list[tuple[str, str, float, bool]]:
+    from dataclasses import fields
+
+    from companion.config import SECTIONS
+
+    out = []
+    for section, cls in SECTIONS:
+        for f in fields(cls):
+            low = f.metadata.get("low")
+            if low is not None and f.type in ("float", "int", "float | None", float, int):
+                out.append((section, f.name, low, bool(f.metadata.get("strict"))))
+    return out
+
+
+@pytest.mark.parametrize("section,key,low,strict", _bounded_keys())
+def test_every_bounded_key_refuses_a_value_past_its_bound(section: str, key: str, low: float, strict: bool) -> None:
+    """One bound per key, defined with the key (``doc``/``knob``), checked for every section: the
+    value just past it is refused with the key's name; the bound itself only when strict."""
+    path = Path(__file__).resolve().parents[1] / "mission_configs" / "table1_set1.toml"
+    bad = low if strict else low - 1
+    with pytest.raises(ConfigError, match=rf"{section}\.{key}: must be"):
+        load(path, [f"{section}.{key}={bad}"])
