@@ -115,11 +115,12 @@ class Commander:
         local position for a position setpoint, the local velocity (here: the same estimate) for a
         velocity one. Nothing about how long or how fast setpoints have streamed.
         """
-        if not self.setpoint_times or self._pending_sp is None:
-            return False
-        if self.now() - self.setpoint_times[-1] > float(self.params["COM_OF_LOSS_T"].value):
-            return False
-        return self.local_position_valid
+        return self._pending_sp is not None and self._setpoint_recent() and self.local_position_valid
+
+    def _setpoint_recent(self) -> bool:
+        """The last setpoint arrived within COM_OF_LOSS_T (offboardCheck.cpp ``data_is_recent``)."""
+        loss_s = float(self.params["COM_OF_LOSS_T"].value)
+        return bool(self.setpoint_times) and self.now() - self.setpoint_times[-1] <= loss_s
 
     def _on_set_position_target_local_ned(self, msg) -> None:
         sp = self._decode_setpoint(msg)
@@ -216,9 +217,8 @@ class Commander:
         """Mode logic and one vehicle step."""
         s = self.vehicle.state
         if self.mode == px4.OFFBOARD and self.armed and not self._offboard_available():
-            stale = not self.setpoint_times or now - self.setpoint_times[-1] > float(self.params["COM_OF_LOSS_T"].value)
-            why = "offboard setpoints lost" if stale else "offboard: no valid estimate for the setpoint"
-            self.set_mode(self._failsafe_mode(), why)
+            why = "offboard: no valid estimate for the setpoint"
+            self.set_mode(self._failsafe_mode(), why if self._setpoint_recent() else "offboard setpoints lost")
         sp = Setpoint(yaw_rate=0.0)
         if self.mode == px4.OFFBOARD and self.offboard_sp is not None:
             sp = self.offboard_sp  # a body-frame one turns with the nose (sitl.vehicle)
