@@ -58,6 +58,10 @@ class Control(LawTuning):
     identify: bool = knob(
         True, "identify the turn response in flight (false: fly on the `[vehicle]` belief alone)", low=None
     )
+    speed_hold_s: float = knob(
+        1.0, "hold the measured ground speed at the UAV's speed: integral time of the forward-speed trim (0: off)"
+    )
+    speed_trim_max: float = knob(0.3, "the speed trim's limit, a fraction of the speed")
 
 
 @dataclass(frozen=True)
@@ -122,7 +126,7 @@ class Plant:
 
     ``model = "first_order"`` (default): first-order velocity and yaw-rate lags, 0.2 s each, a
     quadrotor's order of magnitude (both 0: the paper's unicycle). ``"px4"``: PX4's velocity PID
-    with its default gains, acceleration and jerk limits, a tilt lag, a yaw-rate lag and
+    with its default gains, the tilt limit on its acceleration, a tilt lag, a yaw-rate lag and
     MC_YAWRATE_MAX (see ``sitl/plant.py``, which cites the PX4 files). Wind and gusts act on
     both; noise is what the pose measurement adds.
     """
@@ -133,8 +137,15 @@ class Plant:
     vel_p_1_s: float = doc(1.8, "`px4`: MPC_XY_VEL_P_ACC", low=0.0, strict=True)
     vel_i_1_s2: float = doc(0.4, "`px4`: MPC_XY_VEL_I_ACC", low=0.0)
     vel_d: float = doc(0.2, "`px4`: MPC_XY_VEL_D_ACC", low=0.0)
-    acc_max_m_s2: float = doc(3.0, "`px4`: MPC_ACC_HOR", low=0.0, strict=True)
-    jerk_max_m_s3: float = doc(8.0, "`px4`: MPC_JERK_MAX", low=0.0, strict=True)
+    acc_max_m_s2: float = doc(
+        9.80665,
+        "`px4`: the horizontal acceleration the tilt limit allows, g tan(MPC_TILTMAX_AIR = 45 deg)",
+        low=0.0,
+        strict=True,
+    )
+    jerk_max_m_s3: float = doc(
+        0.0, "`px4`: a jerk limit on the acceleration demand (0: none, as PX4 on offboard setpoints)", low=0.0
+    )
     tilt_lag_s: float = doc(0.1, "`px4`: the attitude's response", low=0.0)
     yaw_rate_max_rad_s: float = doc(3.490659, "MC_YAWRATE_MAX (200 deg/s)", low=0.0, strict=True)
     wind_east_m_s: float = doc(0.0, "steady wind, east")

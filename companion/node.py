@@ -47,7 +47,7 @@ from companion.config import ConfigError, MissionConfig, cbf_config, ident_confi
 from companion.core import cbf, ident, velocity_ident
 from companion.core.law import LawState, Obs, hold_value, receding_cause, step
 from companion.core.metrics import pass_distance_m
-from companion.core.setpoint import body_to_world, body_velocity
+from companion.core.setpoint import body_to_world, body_velocity, speed_trim
 from companion.io.autopilot import Autopilot, Pose
 from companion.io.flightlog import REJECTED_EVENT, WARNING_CODES, FlightLog, event_code
 from companion.io.keys import credentials
@@ -432,6 +432,7 @@ class Node:
         vcfg = velocity_ident_config(cfg)  # the velocity loop, led away in the setpoint (core/setpoint.py)
         vstate = velocity_ident.VelocityIdentState.initial(1, vcfg)
         next_ident_log = 5.0
+        trim = 0.0  # the forward-speed trim (core/setpoint.speed_trim)
         period = 1.0 / cfg.control.rate_hz
         radius = cfg.mission.arrival_radius_m
         next_tick = time.monotonic()
@@ -508,7 +509,18 @@ class Node:
             down = self._down(pose)
             gyro = self.ap.yaw_rate_enu_rad_s()  # the nose's measured rate; else the law's model of it
             w_nose = float(lstate.omega_act) if gyro is None else gyro
-            forward, left = body_velocity(u.speed_m_s, w_nose, float(vstate.lag_s[0]))
+            speed_now = math.hypot(pose.vx_m_s, pose.vy_m_s)  # the speed it flies, held at the one it plans on
+            c = cfg.control
+            trim = speed_trim(
+                trim,
+                speed_now,
+                u.speed_m_s,
+                period,
+                c.speed_hold_s,
+                c.speed_trim_max,
+                fresh and on_time and speed_now >= 0.8 * u.speed_m_s,
+            )
+            forward, left = body_velocity(u.speed_m_s * (1.0 + trim), w_nose, float(vstate.lag_s[0]))
             if cfg.control.identify:
                 sp = body_to_world(forward, left, pose.theta_rad + 0.5 * period * w_nose)  # turned with the nose
                 vstate = velocity_ident.update(

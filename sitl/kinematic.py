@@ -29,7 +29,7 @@ from companion.core import avoidance, cbf, consensus, ident, velocity_ident
 from companion.core.dubins import heading_to_target, path_length
 from companion.core.law import LawState, Obs, receding_cause, step
 from companion.core.metrics import close_pairs, lower_bound, spread
-from companion.core.setpoint import body_to_world, body_velocity
+from companion.core.setpoint import body_to_world, body_velocity, speed_trim
 from companion.report import flags
 from sitl.plant import Plant, plant_params
 
@@ -137,6 +137,7 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
     plant = Plant(plant_params(cfg.plant), x0, y0, th0, v_cmd, seed=cfg.sim.seed + 1)
     w_cmd = np.zeros(n)
     fwd, left = v_cmd.copy(), np.zeros(n)
+    trim = np.zeros(n)  # the forward-speed trim (setpoint.speed_trim): the companion holds the speed it plans on
     lcfg = law_config(cfg)
     icfg = ident_config(cfg)
     istate = ident.IdentState.initial(n, icfg)
@@ -209,7 +210,11 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
             # The setpoint as the companion sends it: led by the nose's measured rate (the gyro)
             # and the identified velocity lag (setpoint.body_velocity), held for the period.
             w_nose = plant.rate.copy()
-            fwd, left = body_velocity(v_cmd, w_nose, vstate.lag_s)
+            c = cfg.control
+            trim = speed_trim(
+                trim, np.hypot(plant.v1, plant.v2), v_cmd, dt * every, c.speed_hold_s, c.speed_trim_max, active
+            )
+            fwd, left = body_velocity(v_cmd * (1.0 + trim), w_nose, vstate.lag_s)
             if cfg.control.identify:
                 yaw_mid = plant.yaw + 0.5 * dt * every * w_nose  # the autopilot turns it with the nose
                 sp1, sp2 = body_to_world(np.where(active, fwd, 0.0), np.where(active, left, 0.0), yaw_mid)

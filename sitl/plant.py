@@ -22,12 +22,21 @@ Two models, ``PlantParams.model``:
     PositionControl.cpp``, ``_velocityControl``): a PID on the velocity error with the default
     gains ``MPC_XY_VEL_P_ACC`` = 1.8 /s, ``MPC_XY_VEL_I_ACC`` = 0.4 /s^2, ``MPC_XY_VEL_D_ACC``
     = 0.2 (``multicopter_position_control_gain_params.yaml``), the demanded horizontal
-    acceleration limited to ``MPC_ACC_HOR`` = 3 m/s^2 and its rate of change to ``MPC_JERK_MAX``
-    = 8 m/s^3, and the attitude loop's tilt response as a first-order lag (``tilt_lag_s``,
-    0.1 s: MC_ROLL_P = 6.5 gives about 1/6.5 s). The yaw rate follows its setpoint, clipped
-    to ``MC_YAWRATE_MAX`` = 200 deg/s, through a first-order lag (``yaw_rate_lag_s``; the rate
-    loop's MC_YAWRATE_P). Its course response to a yaw-rate step is not first order: about
-    0.15 s of dead time and a 0.5-0.6 s time constant.
+    acceleration limited by the tilt, g tan(``MPC_TILTMAX_AIR`` = 45 deg) = 9.8 m/s^2
+    (``_accelerationControl``, ``ControlMath::limitTilt``; the integral stops while limited), and
+    the attitude loop's tilt response as a first-order lag (``tilt_lag_s``, 0.1 s: MC_ROLL_P =
+    6.5 gives about 1/6.5 s). No ``MPC_ACC_HOR`` or ``MPC_JERK_MAX`` limit: an offboard setpoint
+    goes from the MAVLink receiver to ``MulticopterPositionControl::Run`` and into
+    ``PositionControl`` as it is; those two shape the setpoints of PX4's own flight tasks (the
+    manual and auto modes' smoothing, collision prevention), not offboard ones. ``jerk_max_m_s3``
+    > 0 adds one for a vehicle that has it (a companion that smooths, another autopilot).
+    The yaw rate follows its setpoint, clipped to ``MC_YAWRATE_MAX`` = 200 deg/s, through a
+    first-order lag (``yaw_rate_lag_s``; the rate loop's MC_YAWRATE_P). Its velocity's response
+    is not first order: a world-frame integral that, in a sustained turn, speeds the vehicle up
+    (+15 % after a few seconds at 0.45 rad/s) and lets the course fall behind the nose. Told a
+    plain body velocity, its course answers a yaw-rate step after about 0.15 s of dead time
+    with a 0.5-0.6 s time constant (the companion's lead, :mod:`companion.core.setpoint`,
+    shortens that to ~0.15 s, with an overshoot).
 
 Disturbances (both models): a steady wind and Ornstein-Uhlenbeck gusts, acting as an
 acceleration ``drag_1_s * (wind - v)`` that the velocity loop must reject. Position follows the
@@ -56,8 +65,8 @@ class PlantParams:
     vel_p_1_s: float = 1.8  # MPC_XY_VEL_P_ACC
     vel_i_1_s2: float = 0.4  # MPC_XY_VEL_I_ACC
     vel_d: float = 0.2  # MPC_XY_VEL_D_ACC
-    acc_max_m_s2: float = 3.0  # MPC_ACC_HOR
-    jerk_max_m_s3: float = 8.0  # MPC_JERK_MAX
+    acc_max_m_s2: float = 9.80665  # g tan(MPC_TILTMAX_AIR = 45 deg)
+    jerk_max_m_s3: float = 0.0  # none (0), as PX4 on offboard setpoints
     tilt_lag_s: float = 0.1
     yaw_rate_max_rad_s: float = math.radians(200.0)  # MC_YAWRATE_MAX
     wind_1_m_s: float = 0.0  # steady wind along the frame's first axis
@@ -156,12 +165,15 @@ class Plant:
                 dem1, dem2 = dem1 * scale, dem2 * scale
                 self.i1 = np.where(over, self.i1 - e1 * dt_s, self.i1)
                 self.i2 = np.where(over, self.i2 - e2 * dt_s, self.i2)
-            j1, j2 = dem1 - self.c1, dem2 - self.c2
-            jn = np.hypot(j1, j2)
-            jmax = p.jerk_max_m_s3 * dt_s
-            js = np.where(jn > jmax, jmax / np.maximum(jn, 1e-12), 1.0)
-            self.c1 = self.c1 + j1 * js
-            self.c2 = self.c2 + j2 * js
+            if p.jerk_max_m_s3 > 0:
+                j1, j2 = dem1 - self.c1, dem2 - self.c2
+                jn = np.hypot(j1, j2)
+                jmax = p.jerk_max_m_s3 * dt_s
+                js = np.where(jn > jmax, jmax / np.maximum(jn, 1e-12), 1.0)
+                self.c1 = self.c1 + j1 * js
+                self.c2 = self.c2 + j2 * js
+            else:
+                self.c1, self.c2 = dem1, dem2
             a = math.exp(-dt_s / p.tilt_lag_s) if p.tilt_lag_s > 0 else 0.0
             self.a1 = self.c1 + (self.a1 - self.c1) * a
             self.a2 = self.c2 + (self.a2 - self.c2) * a

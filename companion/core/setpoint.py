@@ -19,7 +19,19 @@ a 0.2 s yaw loop, 0.12 s arrival spreads). Led by the law's *model* of the nose,
 follows the identified lag, which the lead itself shortens: a fixed point below the true yaw
 lag (0.23 s identified for a 0.35 s yaw loop in SITL).
 With ``lead_s`` = 0 it is the plain command; a wrong ``lead_s`` leaves a residual lag, which
-the identification measures and the law compensates. Pure, scalar or array.
+the identification measures and the law compensates.
+
+*The speed is measured, not assumed.* The law is a Dubins car: its times are lengths over the
+mission's speed v. A multicopter told "forward v" does not fly v: PX4's velocity PID carries
+an integral in the world frame, which in a steady turn sees a rotating error and pushes the
+speed up (the ``px4`` plant: +15 % after 10 s of turning at 0.45 rad/s), and wind or a
+mis-trimmed vehicle shift it either way. Every second at 8 % too fast is 80 ms of arrival
+the law did not plan: an on-time UAV finds itself early on its last arc, where it cannot lose
+the time without a loop. :func:`speed_trim` closes the loop the law assumes: an integral on
+the measured ground speed scales the setpoint so that the vehicle flies v (the trim, a
+fraction of v, bounded).
+
+Pure, scalar or array.
 """
 
 from __future__ import annotations
@@ -44,3 +56,24 @@ def body_to_world(fwd_m_s: Any, left_m_s: Any, yaw_rad: Any) -> tuple[Any, Any]:
     xp = np if isinstance(yaw_rad, np.ndarray) else math
     c, s = xp.cos(yaw_rad), xp.sin(yaw_rad)
     return fwd_m_s * c - left_m_s * s, fwd_m_s * s + left_m_s * c
+
+
+def speed_trim(
+    trim: Any, measured_m_s: Any, speed_m_s: Any, dt_s: float, hold_s: float, limit: float, use: Any = True
+) -> Any:
+    """The forward-speed trim after one period: the setpoint is ``(1 + trim)`` times the plain one.
+
+    An integral on the relative speed error ``(v - |v_measured|) / v`` with time constant
+    ``hold_s`` [s] (0: off, the trim stays 0), clipped to ``+-limit``. The velocity loop it
+    drives is a lag of ~0.6 s (PX4's default gains); ``hold_s`` of 1 s or more keeps the outer
+    loop well damped (a first-order plant tau under an integral of time T_i: zeta =
+    sqrt(T_i / tau) / 2). ``use`` false (a re-read pose, a tick off the period, not yet at
+    speed) keeps the trim as it was.
+    """
+    if hold_s <= 0.0:
+        return 0.0 * trim
+    xp = np if isinstance(trim, np.ndarray) or isinstance(measured_m_s, np.ndarray) else math
+    err = (speed_m_s - measured_m_s) / speed_m_s
+    new = trim + (dt_s / hold_s) * err
+    new = np.clip(new, -limit, limit) if xp is np else max(-limit, min(limit, new))
+    return np.where(use, new, trim) if xp is np else (new if use else trim)
