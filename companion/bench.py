@@ -14,6 +14,7 @@ import numpy as np
 from companion.config import Generator, MissionConfig, Sim, generate_uavs, with_overrides
 from companion.core.dubins import path_length
 from companion.core.law import LawConfig, LawState, Obs, step
+from companion.harness import harness
 
 
 def _rate(fn, n_items: int, min_time_s: float = 0.3) -> float:
@@ -28,7 +29,8 @@ def _rate(fn, n_items: int, min_time_s: float = 0.3) -> float:
 
 
 def bench_length(quick: bool) -> None:
-    from sitl.reference_dubins import relaxed_length
+    _h_reference_dubins = harness("reference_dubins")
+    relaxed_length = _h_reference_dubins.relaxed_length
 
     rng = np.random.default_rng(0)
     n = 100_000
@@ -97,7 +99,8 @@ def bench_ident() -> None:
 
 
 def bench_sim(quick: bool) -> None:
-    from sitl.kinematic import run
+    _h_kinematic = harness("kinematic")
+    run = _h_kinematic.run
 
     sizes = (50, 200) if quick else (50, 1000, 10_000)
     for n in sizes:

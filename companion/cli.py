@@ -15,6 +15,7 @@ from pathlib import Path
 from companion import cli_parser
 from companion.cli_parser import DEFAULT_MISSION, FAULT_MISSION, REPLAY_MISSION
 from companion.config import ConfigError, MissionConfig, load
+from companion.harness import harness
 
 
 def _fmt(v: object, nd: int = 3) -> str:
@@ -90,7 +91,9 @@ def cmd_list(_: argparse.Namespace) -> int:
 def cmd_sim(args: argparse.Namespace) -> int:
     if args.list:
         return cmd_list(args)
-    from sitl.kinematic import report_md, run
+    _h_kinematic = harness("kinematic")
+    report_md = _h_kinematic.report_md
+    run = _h_kinematic.run
 
     cfg: MissionConfig = load(resolve_config(args.config), args.set or [])
     if args.plots:  # before the flight: a directory we cannot write is bad input, not a crash after it
@@ -245,7 +248,8 @@ def cmd_mocap(args: argparse.Namespace) -> int:
 
 def cmd_fake_px4(argv: list[str]) -> int:
     """Its flags are the fake's own (``sitl.fake_px4.entry``): handed over unparsed."""
-    from sitl.fake_px4.entry import main as fake_main
+    _h_fake_px4_entry = harness("fake_px4.entry")
+    fake_main = _h_fake_px4_entry.main
 
     try:
         fake_main(argv)
@@ -255,8 +259,13 @@ def cmd_fake_px4(argv: list[str]) -> int:
 
 
 def cmd_faults(args: argparse.Namespace) -> int:
-    from sitl.faults import catalogue, run_fault, summary_md, to_json
-    from sitl.progress import ProgressView
+    _h_faults = harness("faults")
+    catalogue = _h_faults.catalogue
+    run_fault = _h_faults.run_fault
+    summary_md = _h_faults.summary_md
+    to_json = _h_faults.to_json
+    _h_progress = harness("progress")
+    ProgressView = _h_progress.ProgressView
 
     if len(args.configs) > 1:
         print("companion replay --faults: one mission at most (default: the shipped sitl/ring5.toml)", file=sys.stderr)
@@ -310,9 +319,14 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 def _replay(args: argparse.Namespace) -> int:
-    from sitl.kinematic import run
-    from sitl.progress import ProgressView
-    from sitl.replay import ReplayError, mocap_plan, run_sitl
+    _h_kinematic = harness("kinematic")
+    run = _h_kinematic.run
+    _h_progress = harness("progress")
+    ProgressView = _h_progress.ProgressView
+    _h_replay = harness("replay")
+    ReplayError = _h_replay.ReplayError
+    mocap_plan = _h_replay.mocap_plan
+    run_sitl = _h_replay.run_sitl
 
     if args.list:
         return cmd_list(args)
@@ -468,7 +482,8 @@ def build_parser(fault_names: list[str] | None = None) -> argparse.ArgumentParse
 def _fault_names() -> list[str]:
     """The fault suite's names, for `companion replay --help` only (the flight program never imports sitl)."""
     try:
-        from sitl.faults import catalogue
+        _h_faults = harness("faults")
+        catalogue = _h_faults.catalogue
 
         return list(catalogue(load(resolve_config(None, FAULT_MISSION))))
     except Exception:  # noqa: BLE001 - help text only

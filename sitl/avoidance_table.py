@@ -9,8 +9,9 @@ import argparse
 from pathlib import Path
 
 from companion.config import load
-from sitl.kinematic import run
-from sitl.results_table import DISTURBED
+
+from .kinematic import run
+from .results_table import DISTURBED
 
 CONFIGS = Path(__file__).resolve().parents[1] / "mission_configs"
 METHODS = {

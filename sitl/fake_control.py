@@ -26,8 +26,8 @@ from typing import TYPE_CHECKING
 from pymavlink.dialects.v20 import common as mavlink
 
 if TYPE_CHECKING:
-    from sitl.fake_px4 import FakePX4
-    from sitl.mocap import MocapPublisher
+    from .fake_px4 import FakePX4
+    from .mocap import MocapPublisher
 
 
 def garbage_datagrams(fake: FakePX4, n: int, rng: random.Random) -> list[bytes]:
@@ -68,7 +68,7 @@ class ControlProtocol(asyncio.DatagramProtocol):
             self.transport.sendto(json.dumps(reply).encode(), addr)
 
     def handle(self, msg: dict) -> dict:
-        from sitl import px4
+        from . import px4
 
         f, cmd = self.fake, msg["cmd"]
         f.counters[f"control_{cmd}"] += 1

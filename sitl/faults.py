@@ -24,8 +24,9 @@ from companion.config import MissionConfig, load
 from companion.core.metrics import spread
 from companion.io.flightlog import read_events, read_ticks
 from companion.io.flightlog import rejected as rejected_in
-from sitl.progress import ProgressView
-from sitl.replay import Action, Plan, ReplayError, first_entry, run_sitl
+
+from .progress import ProgressView
+from .replay import Action, Plan, ReplayError, first_entry, run_sitl
 
 AT_S = 4.0  # faults strike this long into the flight (of ~12 s)
 

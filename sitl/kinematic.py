@@ -31,7 +31,8 @@ from companion.core.law import LawState, Obs, receding_cause, step
 from companion.core.metrics import close_pairs, lower_bound, spread
 from companion.core.setpoint import body_to_world, body_velocity, speed_trim
 from companion.report import flags
-from sitl.plant import Plant, plant_params
+
+from .plant import Plant, plant_params
 
 
 @dataclass

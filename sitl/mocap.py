@@ -23,7 +23,8 @@ from companion.config import MissionConfig, frame_map, screen_config
 from companion.core.mocap_frame import FrameMap, to_system
 from companion.core.pose_screen import ScreenConfig
 from companion.io.mocap_bridge import MocapBridge, PosePublisher
-from sitl.fake_px4 import FakePX4
+
+from .fake_px4 import FakePX4
 
 
 @dataclass

@@ -30,9 +30,10 @@ from companion.io.flightlog import outcome, read_ticks, rejected
 from companion.io.keys import make_team
 from companion.io.plots import plot_flight_logs
 from companion.report import flags
-from sitl.fake_px4 import FakeConfig
-from sitl.kinematic import Separation
-from sitl.progress import ProgressView, read_progress
+
+from .fake_px4 import FakeConfig
+from .kinematic import Separation
+from .progress import ProgressView, read_progress
 
 CONTROL_PORT_BASE = 14620  # fake instance i takes fault commands on UDP 127.0.0.1:14620+i
 
@@ -174,7 +175,8 @@ def _fly_all(
             p = _spawn(
                 [
                     "-m",
-                    "sitl.fake_px4",
+                    "companion.cli",
+                    "fake-px4",
                     "--instance",
                     str(i),
                     "--config",
@@ -265,7 +267,7 @@ def _fly_all(
 
 def _act(a: Action, flies: list[subprocess.Popen], say, port_offset: int = 0) -> list[threading.Thread]:
     """Carry out one fault action now; a "call" runs on its own thread (returned, to join)."""
-    from sitl import fake_control
+    from . import fake_control
 
     if say:
         say(f"fault at {a.at_s:.1f} s: {a.kind} {a.index} {a.command or ''}".rstrip())
@@ -316,7 +318,8 @@ def timing(cfg: MissionConfig, logs: list[Path]) -> dict:
 def comparison(cfg: MissionConfig) -> list[dict]:
     """The same mission in the kinematic simulator, robust and paper's law."""
     from companion.config import with_overrides
-    from sitl.kinematic import run
+
+    from .kinematic import run
 
     out = []
     for law in ("robust", "paper"):

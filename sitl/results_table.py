@@ -8,7 +8,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from companion.config import load
-from sitl.kinematic import run
+
+from .kinematic import run
 
 CONFIGS = Path(__file__).resolve().parents[1] / "mission_configs"
 SIX = ["sim1_group1", "sim1_group2", "sim1_group3", "sim1_group4", "table1_set1", "table1_set2"]

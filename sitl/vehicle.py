@@ -21,7 +21,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from companion.core.frames import wrap_pi
-from sitl.plant import Plant, PlantParams
+
+from .plant import Plant, PlantParams
 
 
 @dataclass

@@ -38,9 +38,9 @@ commands), ``commander`` (modes, arming, landed state, offboard, physics), ``tel
 it sends), ``fake`` (the assembled vehicle and its config), ``entry`` (the process).
 """
 
-from sitl.fake_px4.commander import LANDED_IN_AIR, LANDED_LANDING, LANDED_ON_GROUND, LANDED_TAKEOFF
-from sitl.fake_px4.fake import FakeConfig, FakePX4, config_for_instance
-from sitl.fake_px4.link import Faults
+from .commander import LANDED_IN_AIR, LANDED_LANDING, LANDED_ON_GROUND, LANDED_TAKEOFF
+from .fake import FakeConfig, FakePX4, config_for_instance
+from .link import Faults
 
 __all__ = [
     "LANDED_IN_AIR",

@@ -1,5 +1,5 @@
 """``python -m sitl.fake_px4``: the fake PX4 as a process (see :mod:`sitl.fake_px4.entry`)."""
 
-from sitl.fake_px4.entry import main
+from .entry import main
 
 main()

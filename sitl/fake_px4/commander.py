@@ -35,8 +35,8 @@ import time
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl import px4
-from sitl.vehicle import Setpoint
+from .. import px4
+from ..vehicle import Setpoint
 
 M = mavlink
 LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 1, 2, 3, 4  # MAV_LANDED_STATE

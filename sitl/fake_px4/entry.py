@@ -10,8 +10,8 @@ import argparse
 import asyncio
 import signal
 
-from sitl.fake_px4.fake import FakeConfig, FakePX4, config_for_instance
-from sitl.fake_px4.link import Faults
+from .fake import FakeConfig, FakePX4, config_for_instance
+from .link import Faults
 
 
 async def _serve(
@@ -22,7 +22,8 @@ async def _serve(
     publisher = session = None
     if mocap is not None:
         from companion.io.zenoh_link import open_session
-        from sitl.mocap import MocapPublisher, MocapSettings
+
+        from ..mocap import MocapPublisher, MocapSettings
 
         session = open_session(mocap["zenoh"])
         publisher = MocapPublisher(
@@ -37,7 +38,7 @@ async def _serve(
         publisher.start()
     control = None
     if control_port:
-        from sitl import fake_control
+        from .. import fake_control
 
         control = await fake_control.serve(fake, control_port, publisher)
     stop = asyncio.Event()

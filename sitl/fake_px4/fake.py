@@ -16,13 +16,14 @@ from dataclasses import dataclass, field
 from pymavlink.dialects.v20 import common as mavlink
 
 from companion.core.frames import enu_to_ned, ned_to_enu, yaw_enu_to_ned, yaw_ned_to_enu
-from sitl import px4
-from sitl.fake_px4.commander import LANDED_ON_GROUND, Commander
-from sitl.fake_px4.link import Faults, Link, _Endpoint
-from sitl.fake_px4.params import ParamsCommands
-from sitl.fake_px4.telemetry import DEFAULT_RATES_HZ, Telemetry
-from sitl.plant import plant_params
-from sitl.vehicle import Setpoint, Vehicle, VehicleParams, VehicleState
+
+from .. import px4
+from ..plant import plant_params
+from ..vehicle import Setpoint, Vehicle, VehicleParams, VehicleState
+from .commander import LANDED_ON_GROUND, Commander
+from .link import Faults, Link, _Endpoint
+from .params import ParamsCommands
+from .telemetry import DEFAULT_RATES_HZ, Telemetry
 
 
 @dataclass

@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING
 from pymavlink.dialects.v20 import common as mavlink
 
 if TYPE_CHECKING:
-    from sitl.fake_px4.fake import FakePX4
+    from .fake import FakePX4
 
 
 @dataclass

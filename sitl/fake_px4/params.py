@@ -22,9 +22,9 @@ import math
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl import px4
-from sitl.fake_px4.commander import LANDED_ON_GROUND, LANDED_TAKEOFF
-from sitl.fake_px4.telemetry import DEFAULT_RATES_HZ
+from .. import px4
+from .commander import LANDED_ON_GROUND, LANDED_TAKEOFF
+from .telemetry import DEFAULT_RATES_HZ
 
 M = mavlink
 COMPONENT_ID = 1  # MAV_COMP_ID_AUTOPILOT1: PX4's autopilot component

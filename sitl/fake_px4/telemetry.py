@@ -13,7 +13,7 @@ import math
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from sitl import px4
+from .. import px4
 
 M = mavlink
 SENSORS = (
