@@ -57,3 +57,20 @@ def test_course_lag_without_the_lead_is_the_sum() -> None:
     """Not led, a 0.2 s yaw loop behind a 0.3 s velocity loop looks like ~0.5 s of course lag."""
     lag, _ = _fly(PlantParams(model="first_order", yaw_rate_lag_s=0.2, velocity_lag_s=0.3), 40.0)
     assert 0.35 <= lag <= 0.6, lag
+
+
+def test_a_large_bank_scores_as_a_small_one() -> None:
+    """Many UAVs take another code path (cost slabs instead of one stacked array): same figures."""
+    rng = np.random.default_rng(5)
+    cfg = ident.IdentConfig(prior_lag_s=0.3)
+    big, small = ident.IdentState.initial(300, cfg), ident.IdentState.initial(4, cfg)
+    course, rate, w = np.zeros(300), np.zeros(300), np.zeros(300)
+    for k in range(300):
+        if k % 25 == 0:
+            w = rng.choice([-1.0, 0.0, 1.0], 300)
+        rate = w + (rate - w) * np.exp(-DT / 0.25)
+        course = course + rate * DT
+        big = ident.update(big, course, w, cfg)
+        small = ident.update(small, course[:4], w[:4], cfg)
+    assert np.allclose(big.cost[:4], small.cost) and np.allclose(big.lag_s[:4], small.lag_s)
+    assert abs(float(small.lag_s[0]) - 0.25) < 0.03

@@ -23,7 +23,6 @@ def test_the_harness_is_one_set_of_modules_in_a_checkout() -> None:
     """In the repository the product reaches the same modules the tests import (no second copy)."""
     import sitl.fake_px4.entry
     import sitl.kinematic
-
     from companion.harness import harness
 
     assert harness("kinematic") is sitl.kinematic

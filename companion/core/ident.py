@@ -22,7 +22,10 @@ points by a parabola. Two rules keep it honest:
 
 Inputs: the measured course (rad, any frame, the law's ENU), the command that was held over the
 period ending now (rad/s), the period (s). Units in names. Arrays of N UAVs (numpy only: the bank
-is N x candidates; the companion calls it with N = 1).
+is N x candidates; the companion calls it with N = 1). A candidate with dead time d is the
+zero-dead-time candidate of its lag delayed by d periods, so only the lags are stepped and
+their last predictions kept (:class:`IdentState`); the bank's arithmetic is N x lags, its
+scoring N x lags x dead times.
 """
 
 from __future__ import annotations
@@ -52,11 +55,18 @@ class IdentConfig:
 
 @dataclass
 class IdentState:
-    """The model bank of N UAVs (arrays)."""
+    """The model bank of N UAVs (arrays).
 
-    rate: np.ndarray  # (N, T, D) each candidate's modelled course rate [rad/s]
-    history: np.ndarray  # (N, max dead + 1) past commands, newest first [rad/s]
-    cost: np.ndarray  # (N, T, D) forgotten sum of squared course errors [rad^2]
+    A candidate with dead time d is the zero-dead-time candidate of the same lag delayed by d
+    periods (both start at rest), so only the T zero-dead-time filters are stepped and their
+    last D predictions kept in a ring: the bank's cost is N x D x T, its arithmetic N x T.
+    """
+
+    rate: np.ndarray  # (N, T) each lag's modelled course rate, no dead time [rad/s]
+    past: tuple[np.ndarray, ...]  # ring of D slots (N, T): the last D periods' predicted course changes [rad]
+    head: int  # the ring slot of the newest period
+    span: tuple[tuple[np.ndarray, np.ndarray], ...]  # per slot (N,) the least and greatest change over the lags
+    cost: np.ndarray  # (N, D, T) forgotten sum of squared course errors per (dead time, lag) [rad^2]
     course_prev: np.ndarray  # (N,) last measured course [rad] (NaN: none yet)
     lag_s: np.ndarray  # (N,) current estimate of tau
     dead_s: np.ndarray  # (N,) current estimate of the dead time
@@ -66,9 +76,11 @@ class IdentState:
     def initial(n: int, cfg: IdentConfig) -> IdentState:
         t, d = len(TAUS_S), len(DEAD_TICKS)
         return IdentState(
-            rate=np.zeros((n, t, d)),
-            history=np.zeros((n, max(DEAD_TICKS) + 1)),
-            cost=np.zeros((n, t, d)),
+            rate=np.zeros((n, t)),
+            past=tuple(np.zeros((n, t)) for _ in range(d)),
+            head=0,
+            span=tuple((np.zeros(n), np.zeros(n)) for _ in range(d)),
+            cost=np.zeros((n, d, t)),
             course_prev=np.full(n, np.nan),
             lag_s=np.full(n, cfg.prior_lag_s),
             dead_s=np.full(n, cfg.prior_dead_s),
@@ -82,10 +94,10 @@ assert DEAD_TICKS == tuple(range(len(DEAD_TICKS)))  # the command history is ind
 
 @lru_cache(maxsize=8)
 def _penalty(cfg: IdentConfig) -> np.ndarray:
-    """(T, D) prior penalty shape: squared log distance of the lag, dead time in lag units."""
+    """(D, T) prior penalty shape: squared log distance of the lag, dead time in lag units."""
     eps = 0.05
-    taus = TAUS[:, None]
-    dead = np.asarray(DEAD_TICKS)[None, :] * cfg.dt_s
+    taus = TAUS[None, :]
+    dead = np.asarray(DEAD_TICKS)[:, None] * cfg.dt_s
     lag_term = np.log((taus + eps) / (cfg.prior_lag_s + eps)) ** 2
     dead_term = np.log((dead + eps) / (cfg.prior_dead_s + eps)) ** 2
     return lag_term + 0.5 * dead_term
@@ -93,10 +105,16 @@ def _penalty(cfg: IdentConfig) -> np.ndarray:
 
 @lru_cache(maxsize=8)
 def _decay(dt_s: float) -> tuple[np.ndarray, np.ndarray]:
-    """(1, T, 1) per-period decay of each candidate (0 for tau = 0), and its integral over the period."""
+    """(1, T) per-period decay of each lag (0 for tau = 0), and its integral over the period."""
     a = np.exp(-dt_s / np.maximum(TAUS, 1e-9))
     keep = np.where(TAUS > 0, TAUS * (1.0 - a), 0.0)
-    return a[None, :, None], keep[None, :, None]
+    return a[None, :], keep[None, :]
+
+
+@lru_cache(maxsize=len(DEAD_TICKS))
+def _order(head: int) -> tuple[int, ...]:
+    """Ring slots by dead time: the slot of the period d ticks ago, for d = 0 .. D - 1."""
+    return tuple((head - d) % len(DEAD_TICKS) for d in DEAD_TICKS)
 
 
 MAX_GAP_PERIODS = 25  # a late tick steps the models through at most this many periods
@@ -128,39 +146,49 @@ def update(
         fresh = False
     dt = cfg.dt_s
     a, keep = _decay(dt)
-    history = np.empty_like(state.history)
-    history[:, 0] = omega_held
-    history[:, 1:] = state.history[:, :-1]
-    u = history[:, None, :]  # (N, 1, D): the command each dead time sees now (column = dead ticks)
+    u = np.asarray(omega_held, dtype=float)[:, None]  # (N, 1) the command held over the period
     w_u = state.rate - u
-    dtheta = w_u * keep  # (N, T, D) predicted course change (in place: 10,000 UAVs x 105 models)
-    dtheta += u * dt
-    rate = w_u  # the buffer is free now
+    step = w_u * keep
+    step += u * dt  # (N, T) each lag's course change over the period, no dead time
+    rate = w_u
     rate *= a
     rate += u
+    head = (state.head + 1) % len(DEAD_TICKS)
+    past = (*state.past[:head], step, *state.past[head + 1 :])  # the oldest slot gives way (no copy)
+    span = (*state.span[:head], (step.min(axis=1), step.max(axis=1)), *state.span[head + 1 :])
     course = np.asarray(course_rad, dtype=float)
     if not fresh:
         course = np.full_like(course, np.nan)
     seen = np.isfinite(state.course_prev) & np.isfinite(course)
     if not seen.any():  # nothing to score: the models stepped, the evidence stands
-        return IdentState(rate, history, state.cost, course, state.lag_s, state.dead_s, state.evidence)
+        return IdentState(rate, past, head, span, state.cost, course, state.lag_s, state.dead_s, state.evidence)
     meas = np.where(seen, np.nan_to_num(course) - np.where(seen, state.course_prev, 0.0), 0.0)
     meas = (meas + math.pi) % (2.0 * math.pi) - math.pi  # the course change, wrapped to [-pi, pi)
-    flat = dtheta.reshape(dtheta.shape[0], -1)
-    excited = seen & (flat.max(axis=1) - flat.min(axis=1) > cfg.excitation_rad)
+    lo = np.min([lo_hi[0] for lo_hi in span], axis=0)  # the candidates' spread, from the ring's per-slot extremes
+    hi = np.max([lo_hi[1] for lo_hi in span], axis=0)
+    excited = seen & (hi - lo > cfg.excitation_rad)
     if not excited.any():
-        return IdentState(rate, history, state.cost, course, state.lag_s, state.dead_s, state.evidence)
-    err2 = np.subtract(meas[:, None, None], dtheta, out=dtheta)  # a period's change is far below pi
-    np.square(err2, out=err2)
+        return IdentState(rate, past, head, span, state.cost, course, state.lag_s, state.dead_s, state.evidence)
     lam = math.exp(-dt / cfg.memory_s)
-    if excited.all():
+    order = _order(head)  # each dead time's prediction is its lag's from d periods ago
+    big = meas.shape[0] >= 256  # many UAVs: memory passes cost; few (the companion's one): numpy calls do
+    if excited.all() and big:  # each (N, T) error slab added straight into the forgotten cost
         cost = state.cost * lam
-        cost += err2
+        for d, k in enumerate(order):
+            e = meas[:, None] - past[k]  # a period's change is far below pi
+            e *= e
+            cost[:, d, :] += e
     else:
-        cost = np.where(excited[:, None, None], lam * state.cost + err2, state.cost)
+        err2 = np.subtract(meas[:, None, None], np.stack([past[k] for k in order], axis=1))
+        np.square(err2, out=err2)
+        if excited.all():
+            cost = state.cost * lam
+            cost += err2
+        else:
+            cost = np.where(excited[:, None, None], lam * state.cost + err2, state.cost)
     evidence = state.evidence + excited
     lag, dead = _estimate(cost, evidence, cfg)
-    return IdentState(rate, history, cost, course, lag, dead, evidence)
+    return IdentState(rate, past, head, span, cost, course, lag, dead, evidence)
 
 
 def _estimate(cost: np.ndarray, evidence: np.ndarray, cfg: IdentConfig) -> tuple[np.ndarray, np.ndarray]:
@@ -168,9 +196,9 @@ def _estimate(cost: np.ndarray, evidence: np.ndarray, cfg: IdentConfig) -> tuple
     best = cost.reshape(n, -1).min(axis=1)
     j = cost + cfg.prior_weight * best[:, None, None] * _penalty(cfg)[None]
     flat = j.reshape(n, -1).argmin(axis=1)
-    ti, di = np.unravel_index(flat, j.shape[1:])
+    di, ti = np.unravel_index(flat, j.shape[1:])
     # Parabola through the neighbours on the lag axis (the grid is uneven: use the real abscissae).
-    lag = refine_on_grid(TAUS, j[np.arange(n), :, di], ti)
+    lag = refine_on_grid(TAUS, j[np.arange(n), di, :], ti)
     dead = np.asarray(DEAD_TICKS)[di] * cfg.dt_s
     none = evidence < cfg.min_evidence
     return np.where(none, cfg.prior_lag_s, lag), np.where(none, cfg.prior_dead_s, dead)
@@ -197,7 +225,9 @@ def restart(state: IdentState) -> IdentState:
     """After a hover (the vehicle did not fly the commands): keep the evidence, forget the course."""
     return IdentState(
         np.zeros_like(state.rate),
-        np.zeros_like(state.history),
+        tuple(np.zeros_like(p) for p in state.past),
+        state.head,
+        tuple((np.zeros_like(a), np.zeros_like(b)) for a, b in state.span),
         state.cost,
         np.full_like(state.course_prev, np.nan),
         state.lag_s,

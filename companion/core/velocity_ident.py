@@ -48,7 +48,7 @@ class VelocityIdentConfig:
 
 @dataclass
 class VelocityIdentState:
-    pred: np.ndarray  # (N, K, 2) each candidate's predicted velocity [m/s] (NaN: not started)
+    pred: np.ndarray  # (N, 2, K) each candidate's predicted velocity [m/s] (NaN: not started)
     cost: np.ndarray  # (N, K) forgotten sum of squared velocity errors [m^2/s^2]
     s_prev: np.ndarray  # (N, 2) setpoint held since the last tick [m/s]
     lag_s: np.ndarray  # (N,) the estimate of tau_v
@@ -58,7 +58,7 @@ class VelocityIdentState:
     def initial(n: int, cfg: VelocityIdentConfig) -> VelocityIdentState:
         k = len(TAUS_S)
         return VelocityIdentState(
-            np.full((n, k, 2), np.nan),
+            np.full((n, 2, k), np.nan),
             np.zeros((n, k)),
             np.zeros((n, 2)),
             np.full(n, cfg.prior_lag_s),
@@ -89,21 +89,32 @@ def update(
         v = np.full_like(v, np.nan)
     sp = np.asarray(setpoint_m_s, dtype=float).reshape(-1, 2)
     taus = np.asarray(TAUS_S)
-    a = np.exp(-dt / np.maximum(taus, 1e-9))[None, :, None]  # (1, K, 1) per-period decay
+    a = np.exp(-dt / np.maximum(taus, 1e-9))[None, None, :]  # (1, 1, K) per-period decay
     started = np.isfinite(state.pred[:, 0, 0])  # the first sample only starts the candidates
     measured = np.isfinite(v).all(axis=1)
-    prev = np.where(started[:, None, None], state.pred, v[:, None, :])
-    held = np.where(started[:, None], state.s_prev, v)[:, None, :]
-    pred = held + (prev - held) * a  # where each candidate is now
-    err = np.where(measured[:, None, None], v[:, None, :] - pred, 0.0)
-    e2 = (err * err).sum(axis=2)
-    spread = np.hypot(*(pred.max(axis=1) - pred.min(axis=1)).T)
+    all_started, all_measured = bool(started.all()), bool(measured.all())  # the usual tick: no masks
+    # (In place where it can: at 10,000 UAVs x 15 candidates the pass count is the cost.)
+    prev = state.pred if all_started else np.where(started[:, None, None], state.pred, v[:, :, None])
+    held = (state.s_prev if all_started else np.where(started[:, None], state.s_prev, v))[:, :, None]
+    pred = prev - held
+    pred *= a
+    pred += held  # where each candidate is now
+    err = v[:, :, None] - pred
+    if not all_measured:
+        err = np.where(measured[:, None, None], err, 0.0)
+    e2 = np.einsum("nck,nck->nk", err, err)
+    spread = np.hypot(*(pred.max(axis=2) - pred.min(axis=2)).T)
     excited = started & measured & (spread > cfg.excitation_m_s)
     lam = math.exp(-dt / cfg.memory_s)
-    cost = np.where(excited[:, None], lam * state.cost + e2, state.cost)
+    if excited.all():
+        cost = state.cost * lam
+        cost += e2
+    else:
+        cost = np.where(excited[:, None], lam * state.cost + e2, state.cost)
     evidence = state.evidence + excited
     pull = 1.0 - math.exp(-dt / cfg.pull_s)
-    pred = pred + pull * err
+    err *= pull
+    pred += err
     if not excited.any():  # nothing learnt: the estimate stands (and costs nothing)
         return VelocityIdentState(pred, state.cost, sp, state.lag_s, state.evidence)
     return VelocityIdentState(pred, cost, sp, _estimate(cost, evidence, cfg), evidence)
