@@ -99,6 +99,15 @@ def test_the_overtaker_gives_way_and_the_overtaken_stands_on() -> None:
     assert done.all() and sep >= 2 * R_C - 0.05, sep
 
 
+def test_abreast_each_turning_towards_a_target_beyond_the_other_keeps_apart() -> None:
+    """Side by side the pair is at its closest now (t* = 0); the turn must still count (it closed to
+    0.83 m when it did not). Arriving from there is not yet asserted: held off each other, the two
+    fly on in parallel (issue 13's abreast deadlock)."""
+    for gap in (1.2, 1.5):
+        sep, _, _ = fly([(0, gap / 2, 0), (0, -gap / 2, 0)], [(12, -3), (12, 3)], 1.0, 1.0, t_s=20)
+        assert sep >= 2 * R_C, (gap, sep)
+
+
 def test_a_neighbour_known_only_by_a_stale_prediction_is_kept_clear_of() -> None:
     """UAV 2's state stops arriving 2 s in; UAV 1 keeps clear of its last state carried forward
     (constant velocity), with the margin widened by the age, and takes the whole share."""

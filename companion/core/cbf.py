@@ -17,7 +17,8 @@ i's heading),
 
     dh/dt = 2 <m, u> + 2 t* <m, a_j - a_i>
 
-and the barrier condition dh/dt >= -gamma h is linear in omega_i. Each UAV enforces its share
+and the barrier condition dh/dt >= -gamma h is linear in omega_i (the turn's effect weighed at
+least ``min_lookahead_s`` ahead: at t* = 0 it would vanish). Each UAV enforces its share
 ``alpha`` of it, assuming its neighbour enforces the rest:
 
     -2 t* v_i <m, n_i> omega_i >= -alpha (2 <m, u> + gamma h)
@@ -68,6 +69,7 @@ class CbfConfig:
     stale_after_s: float = 0.5  # a neighbour's state older than this is a prediction: it takes no share
     stale_growth_m_s: float = 1.0  # and the margin grows by (age - stale_after_s) x this
     range_s: float = 2.0  # tau: the horizon of the miss distance (pairs that could meet within it)
+    min_lookahead_s: float = 0.5  # the turn's effect on the miss distance is weighed at least this far ahead
 
 
 def shares(
@@ -130,10 +132,15 @@ def constraints(
     h = mx * mx + my * my - safety_m * safety_m
     # dh/dt = 2 <m, u> + 2 t* <m, a_j - a_i>, a_i = omega_i v_i n_i
     nix, niy = -np.sin(th), np.cos(th)
-    a = -2.0 * t_star * (mx * nix + my * niy) * v
+    # A pair at its closest now (t* = 0: abreast, or just past) has a miss distance that turning
+    # cannot change at first order: the constraint lost its direction and two UAVs abreast, each
+    # turning towards a target beyond the other, closed to 0.83 m (tests/test_avoidance.py).
+    # Weighed at least ``min_lookahead_s`` ahead, turning away from the other counts.
+    t_grad = np.maximum(t_star, cfg.min_lookahead_s)
+    a = -2.0 * t_grad * (mx * nix + my * niy) * v
     b = -share * (2.0 * (mx * ux + my * uy) + cfg.gamma_per_s * h)
     # no direction of its own (exactly head-on or exactly overtaking): turn right
-    scale = 2.0 * t_star * safety_m * v
+    scale = 2.0 * t_grad * safety_m * v
     tie = np.abs(a) < TIE_TOL * scale
     a = np.where(tie, -TIE_TOL * scale, a)
     near = px * px + py * py <= (safety_m + np.sqrt(u2) * tau) ** 2
