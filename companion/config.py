@@ -182,6 +182,9 @@ class Avoidance:
     range_s: float = doc(
         2.0, "`cbf`: the horizon: a pair that would come too close within it is steered apart", low=0.0, strict=True
     )
+    min_lookahead_s: float = doc(
+        0.5, "`cbf`: a turn's effect on the miss distance is weighed at least this far ahead", low=0.0
+    )
 
 
 @dataclass(frozen=True)
@@ -798,7 +801,9 @@ def config_table() -> list[str]:
 def cbf_config(cfg: MissionConfig) -> CbfConfig:
     """The avoidance filter's tuning from ``[avoidance]``: one place, sim and fly alike."""
     a = cfg.avoidance
-    return CbfConfig(gamma_per_s=a.gamma_per_s, margin_m=a.margin_m, range_s=a.range_s)
+    return CbfConfig(
+        gamma_per_s=a.gamma_per_s, margin_m=a.margin_m, range_s=a.range_s, min_lookahead_s=a.min_lookahead_s
+    )
 
 
 def velocity_ident_config(cfg: MissionConfig) -> VelocityIdentConfig:
