@@ -130,7 +130,7 @@ class LawConfig(LawTuning):
     arrival_radius_m: float = 0.0  # robust: aim to enter the arrival disc (not its centre) on time
 
 
-@dataclass
+@dataclass(slots=True)
 class Obs:
     """What one control tick sees (all ENU): pose estimate, target, vehicle limits, clock."""
 
@@ -147,7 +147,7 @@ class Obs:
     fresh: Any = True  # the pose is a new sample (False: one an earlier tick already had, carried)
 
 
-@dataclass
+@dataclass(slots=True)
 class LawState:
     """Per-UAV memory of the laws (scalars or arrays)."""
 

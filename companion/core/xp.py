@@ -97,9 +97,14 @@ array = SimpleNamespace(
 )
 
 
+_PLAIN = (float, int, bool)  # the companion's scalars: the common case, tested first by exact type
+
+
 def namespace(*args: Any) -> SimpleNamespace:
     """``array`` if any argument is a numpy array (or list), else ``scalar``."""
     for a in args:
+        if type(a) in _PLAIN:
+            continue
         if isinstance(a, (np.ndarray, list, tuple)):
             return array
     return scalar
