@@ -29,8 +29,7 @@ def _rate(fn, n_items: int, min_time_s: float = 0.3) -> float:
 
 
 def bench_length(quick: bool) -> None:
-    _h_reference_dubins = harness("reference_dubins")
-    relaxed_length = _h_reference_dubins.relaxed_length
+    relaxed_length = harness("reference_dubins").relaxed_length
 
     rng = np.random.default_rng(0)
     n = 100_000
@@ -99,8 +98,7 @@ def bench_ident() -> None:
 
 
 def bench_sim(quick: bool) -> None:
-    _h_kinematic = harness("kinematic")
-    run = _h_kinematic.run
+    run = harness("kinematic").run
 
     sizes = (50, 200) if quick else (50, 1000, 10_000)
     for n in sizes:

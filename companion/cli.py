@@ -91,9 +91,8 @@ def cmd_list(_: argparse.Namespace) -> int:
 def cmd_sim(args: argparse.Namespace) -> int:
     if args.list:
         return cmd_list(args)
-    _h_kinematic = harness("kinematic")
-    report_md = _h_kinematic.report_md
-    run = _h_kinematic.run
+    kinematic = harness("kinematic")
+    report_md, run = kinematic.report_md, kinematic.run
 
     cfg: MissionConfig = load(resolve_config(args.config), args.set or [])
     if args.plots:  # before the flight: a directory we cannot write is bad input, not a crash after it
@@ -248,8 +247,7 @@ def cmd_mocap(args: argparse.Namespace) -> int:
 
 def cmd_fake_px4(argv: list[str]) -> int:
     """Its flags are the fake's own (``sitl.fake_px4.entry``): handed over unparsed."""
-    _h_fake_px4_entry = harness("fake_px4.entry")
-    fake_main = _h_fake_px4_entry.main
+    fake_main = harness("fake_px4.entry").main
 
     try:
         fake_main(argv)
@@ -259,13 +257,9 @@ def cmd_fake_px4(argv: list[str]) -> int:
 
 
 def cmd_faults(args: argparse.Namespace) -> int:
-    _h_faults = harness("faults")
-    catalogue = _h_faults.catalogue
-    run_fault = _h_faults.run_fault
-    summary_md = _h_faults.summary_md
-    to_json = _h_faults.to_json
-    _h_progress = harness("progress")
-    ProgressView = _h_progress.ProgressView
+    faults = harness("faults")
+    catalogue, run_fault, summary_md, to_json = faults.catalogue, faults.run_fault, faults.summary_md, faults.to_json
+    ProgressView = harness("progress").ProgressView
 
     if len(args.configs) > 1:
         print("companion replay --faults: one mission at most (default: the shipped sitl/ring5.toml)", file=sys.stderr)
@@ -319,14 +313,10 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 def _replay(args: argparse.Namespace) -> int:
-    _h_kinematic = harness("kinematic")
-    run = _h_kinematic.run
-    _h_progress = harness("progress")
-    ProgressView = _h_progress.ProgressView
-    _h_replay = harness("replay")
-    ReplayError = _h_replay.ReplayError
-    mocap_plan = _h_replay.mocap_plan
-    run_sitl = _h_replay.run_sitl
+    run = harness("kinematic").run
+    ProgressView = harness("progress").ProgressView
+    replay = harness("replay")
+    ReplayError, mocap_plan, run_sitl = replay.ReplayError, replay.mocap_plan, replay.run_sitl
 
     if args.list:
         return cmd_list(args)
@@ -482,8 +472,7 @@ def build_parser(fault_names: list[str] | None = None) -> argparse.ArgumentParse
 def _fault_names() -> list[str]:
     """The fault suite's names, for `companion replay --help` only (the flight program never imports sitl)."""
     try:
-        _h_faults = harness("faults")
-        catalogue = _h_faults.catalogue
+        catalogue = harness("faults").catalogue
 
         return list(catalogue(load(resolve_config(None, FAULT_MISSION))))
     except Exception:  # noqa: BLE001 - help text only

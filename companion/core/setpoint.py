@@ -41,6 +41,8 @@ from typing import Any
 
 import numpy as np
 
+from companion.core.xp import namespace
+
 
 def body_velocity(speed_m_s: Any, nose_rate_rad_s: Any, lead_s: Any) -> tuple[Any, Any]:
     """(forward, left) body velocity [m/s] for the nose's measured yaw rate (ENU, counter-clockwise)."""
@@ -72,8 +74,6 @@ def speed_trim(
     """
     if hold_s <= 0.0:
         return 0.0 * trim
-    xp = np if isinstance(trim, np.ndarray) or isinstance(measured_m_s, np.ndarray) else math
-    err = (speed_m_s - measured_m_s) / speed_m_s
-    new = trim + (dt_s / hold_s) * err
-    new = np.clip(new, -limit, limit) if xp is np else max(-limit, min(limit, new))
-    return np.where(use, new, trim) if xp is np else (new if use else trim)
+    xp = namespace(trim, measured_m_s)
+    new = xp.clip(trim + (dt_s / hold_s) * (speed_m_s - measured_m_s) / speed_m_s, -limit, limit)
+    return xp.where(use, new, trim)
