@@ -566,10 +566,11 @@ def _validate(cfg: MissionConfig) -> None:
             raise ConfigError(f"uav[{i}].id: must be >= 0, got {u.id}")
         _positive(f"uav[{i}].speed_m_s", u.speed_m_s)
         _positive(f"uav[{i}].max_yaw_rate_rad_s", u.max_yaw_rate_rad_s)
-    bodies = [u.body_name for u in cfg.uavs]
-    for i, name in enumerate(bodies):
-        if bodies.index(name) != i:
-            raise ConfigError(f"uav[{i}].mocap_body: {name!r} is also UAV {cfg.uavs[bodies.index(name)].id}'s body")
+    owner: dict[str, int] = {}
+    for i, u in enumerate(cfg.uavs):
+        first = owner.setdefault(u.body_name, u.id)
+        if first != u.id:
+            raise ConfigError(f"uav[{i}].mocap_body: {u.body_name!r} is also UAV {first}'s body")
     box = cfg.arena_box()
     if box is not None:
         if not (box.x_min_m < box.x_max_m and box.y_min_m < box.y_max_m and box.z_max_m > 0):

@@ -147,6 +147,7 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
     state = LawState.initial(n)
     net = _Network(cfg, dt, rng)
     radius = cfg.mission.arrival_radius_m
+    radius2 = radius * radius
     noise = cfg.plant
     av = cfg.avoidance
     ccfg = cbf_config(cfg)
@@ -216,14 +217,15 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
                 trim, np.hypot(plant.v1, plant.v2), v_cmd, dt * every, c.speed_hold_s, c.speed_trim_max, active
             )
             fwd, left = body_velocity(v_cmd * (1.0 + trim), w_nose, vstate.lag_s)
+            fwd_held, left_held = np.where(active, fwd, 0.0), np.where(active, left, 0.0)
             if cfg.control.identify:
                 yaw_mid = plant.yaw + 0.5 * dt * every * w_nose  # the autopilot turns it with the nose
-                sp1, sp2 = body_to_world(np.where(active, fwd, 0.0), np.where(active, left, 0.0), yaw_mid)
+                sp1, sp2 = body_to_world(fwd_held, left_held, yaw_mid)
                 vstate = velocity_ident.update(
                     vstate, np.stack([plant.v1, plant.v2], axis=1), np.stack([sp1, sp2], axis=1), vcfg
                 )
         # The plant flies the held setpoint; stopped UAVs hover.
-        plant.step(dt, np.where(active, fwd, 0.0), np.where(active, left, 0.0), w_cmd)
+        plant.step(dt, fwd_held, left_held, w_cmd)
         x, y = plant.p1, plant.p2
         robot_steps += int(active.sum())
         t = now + dt
@@ -232,19 +234,22 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
             for i in np.nonzero(out)[0]:
                 reason[i] = f"left the arena at ({x[i]:.2f}, {y[i]:.2f}) m, t = {t:.2f} s"
             active &= ~out
-        d = np.hypot(x - xt, y - yt)
-        now_in = (d <= radius) & active
+            if out.any():
+                fwd_held, left_held = np.where(active, fwd, 0.0), np.where(active, left, 0.0)
+        d2 = (x - xt) ** 2 + (y - yt) ** 2
+        now_in = (d2 <= radius2) & active
         arrive = now_in & counts
         fly_throughs += int((now_in & ~inside & ~counts).sum())
-        inside = d <= radius
+        inside = d2 <= radius2
         if arrive.any():
             if t_first is None:
                 t_first = t
-                d_first = d.copy()
+                d_first = np.sqrt(d2)
             t_arrive[arrive] = t
             for i in np.nonzero(arrive)[0]:
                 reason[i] = "arrived"
             active &= ~arrive
+            fwd_held, left_held = np.where(active, fwd, 0.0), np.where(active, left, 0.0)
         if n > 1 and k % sep_every == 0:
             sep_stats.update(t, x, y)
         if record and k % rec_every == 0:

@@ -108,6 +108,7 @@ class Plant:
         self.g1 = np.zeros(n)  # gust state
         self.g2 = np.zeros(n)
         self.rng = np.random.default_rng(seed)
+        self._nose = _Nose(self.yaw)
 
     def course_rad(self) -> np.ndarray:
         """Direction of the velocity (what a multicopter's track follows), the nose when at rest."""
@@ -121,26 +122,30 @@ class Plant:
         taken at the yaw reached at the end of the step (with no velocity lag the position then
         follows the paper's unicycle arc to second order in the step).
         """
-        self._yaw_step(dt_s, rate_sp)
-        vsp1, vsp2 = body_to_frame(fwd_m_s, left_m_s, self.yaw)
-        self._velocity_step(dt_s, vsp1, vsp2)
+        start = self.yaw
+        turn = self._yaw_step(dt_s, rate_sp)
+        c, s = self._nose.turned(start, self.yaw, turn)
+        self._velocity_step(dt_s, fwd_m_s * c - left_m_s * s, fwd_m_s * s + left_m_s * c)
 
     def step_frame(self, dt_s: float, v1_m_s: np.ndarray, v2_m_s: np.ndarray, rate_sp: np.ndarray) -> None:
         """As :meth:`step` with the velocity setpoint in the frame (a position hold, a world-frame setpoint)."""
         self._yaw_step(dt_s, rate_sp)
         self._velocity_step(dt_s, np.asarray(v1_m_s, dtype=float), np.asarray(v2_m_s, dtype=float))
 
-    def _yaw_step(self, dt_s: float, rate_sp: np.ndarray) -> None:
+    def _yaw_step(self, dt_s: float, rate_sp: np.ndarray) -> np.ndarray:
+        """Turn the nose through one step; returns the turn [rad]."""
         p = self.p
         # Yaw: clipped to the rate limit, first-order rate response, heading exact for the lag.
         r_c = np.clip(rate_sp, -p.yaw_rate_max_rad_s, p.yaw_rate_max_rad_s)
         if p.yaw_rate_lag_s > 0:
             a = math.exp(-dt_s / p.yaw_rate_lag_s)
-            self.yaw = self.yaw + r_c * dt_s + (self.rate - r_c) * p.yaw_rate_lag_s * (1.0 - a)
+            turn = r_c * dt_s + (self.rate - r_c) * p.yaw_rate_lag_s * (1.0 - a)
             self.rate = r_c + (self.rate - r_c) * a
         else:
-            self.yaw = self.yaw + r_c * dt_s
+            turn = r_c * dt_s
             self.rate = r_c
+        self.yaw = self.yaw + turn
+        return turn
 
     def _velocity_step(self, dt_s: float, vsp1: np.ndarray, vsp2: np.ndarray) -> None:
         p = self.p
@@ -200,6 +205,52 @@ class Plant:
             return 0.0, 0.0  # type: ignore[return-value]
         w1, w2 = p.wind_1_m_s + self.g1, p.wind_2_m_s + self.g2
         return p.drag_1_s * (w1 - self.v1), p.drag_1_s * (w2 - self.v2)
+
+
+class _Nose:
+    """The nose's direction (cos, sin of the yaw), carried from step to step for large teams.
+
+    Turning a body setpoint into the frame takes the yaw's cosine and sine every step, which
+    for 10,000 vehicles was the simulator's largest single cost (0.3 of a flown second). A
+    step turns the nose by less than ``SMALL_TURN_RAD``, so the direction is rotated by that
+    turn with its Taylor series instead, exact to rounding (the first term left out,
+    turn^8/40320, is below 1e-20). It is recomputed from the yaw itself every ``REFRESH_STEPS``
+    steps, after a larger turn, when the step did not start from the yaw it left last (the yaw
+    was assigned from outside), and always for small teams (a fake PX4's one vehicle, whose yaw
+    its state writes in place: there the two calls are cheaper anyway).
+    """
+
+    SMALL_TURN_RAD = 0.01
+    REFRESH_STEPS = 1000
+    LARGE_TEAM = 256
+
+    def __init__(self, yaw_rad: np.ndarray) -> None:
+        self._exact(yaw_rad)
+
+    def _exact(self, yaw_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        self.c, self.s = np.cos(yaw_rad), np.sin(yaw_rad)
+        self.yaw_before = yaw_rad
+        self.steps = 0
+        return self.c, self.s
+
+    def turned(self, start_rad: np.ndarray, yaw_rad: np.ndarray, turn_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(cos, sin) of ``yaw_rad``, which this step reached from ``start_rad`` by ``turn_rad``."""
+        carried = start_rad is self.yaw_before
+        self.yaw_before = yaw_rad
+        self.steps += 1
+        if (
+            not carried
+            or yaw_rad.size < self.LARGE_TEAM
+            or self.steps >= self.REFRESH_STEPS
+            or not np.all(np.abs(turn_rad) < self.SMALL_TURN_RAD)
+        ):
+            return self._exact(yaw_rad)
+        t2 = turn_rad * turn_rad
+        cos_t = 1.0 - t2 * (0.5 - t2 * (1.0 / 24.0 - t2 / 720.0))
+        sin_t = turn_rad * (1.0 - t2 * (1.0 / 6.0 - t2 * (1.0 / 120.0 - t2 / 5040.0)))
+        c, s = self.c, self.s
+        self.c, self.s = c * cos_t - s * sin_t, s * cos_t + c * sin_t
+        return self.c, self.s
 
 
 def plant_params(pl, frame: str = "enu") -> PlantParams:

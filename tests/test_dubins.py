@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from companion.core.dubins import path_length_as
+from companion.core.dubins import SUBSET_MIN, length_behind, path_length_as
 from companion.dubins import bearing_for_length, in_region, length_gap, path_length
 from sitl.reference_dubins import relaxed_length
 
@@ -124,3 +124,20 @@ def test_length_on_the_flown_branch_is_continuous_across_the_d_boundary() -> Non
     r, phi = rng.uniform(0.01, 5.0, 500), rng.uniform(-math.pi, math.pi, 500)
     geo = in_region(r, phi, rho)
     assert np.allclose(path_length_as(r, phi, rho, geo), path_length(r, phi, rho))
+
+
+@given(st.floats(1e-3, 100.0), st.floats(0.1, 5.0))
+def test_the_closed_form_behind_is_the_length_at_pi(r: float, rho: float) -> None:
+    assert length_behind(r, rho) == pytest.approx(path_length(r, math.pi, rho), abs=1e-12)
+
+
+def test_a_large_batch_prices_each_branch_as_one_uav_does() -> None:
+    """From SUBSET_MIN elements the CC branch is evaluated on its own elements only."""
+    rng = np.random.default_rng(8)
+    n = 4 * SUBSET_MIN
+    r, phi, rho = rng.uniform(0.0, 6.0, n), rng.uniform(-math.pi, math.pi, n), rng.uniform(0.3, 2.0, n)
+    inside = rng.random(n) < 0.3
+    vec = path_length_as(r, phi, rho, inside)
+    one = [path_length_as(float(r[i]), float(phi[i]), float(rho[i]), bool(inside[i])) for i in range(n)]
+    assert inside.any() and (~inside).any()
+    assert np.allclose(vec, one, rtol=0.0, atol=1e-12)

@@ -60,17 +60,23 @@ def test_course_lag_without_the_lead_is_the_sum() -> None:
 
 
 def test_a_large_bank_scores_as_a_small_one() -> None:
-    """Many UAVs take another code path (cost slabs instead of one stacked array): same figures."""
+    """Many UAVs take other code paths (reused memory, column-wise extremes, several scoring
+    blocks): the same figures as a bank of four, and the state before the update stands."""
     rng = np.random.default_rng(5)
     cfg = ident.IdentConfig(prior_lag_s=0.3)
-    big, small = ident.IdentState.initial(300, cfg), ident.IdentState.initial(4, cfg)
-    course, rate, w = np.zeros(300), np.zeros(300), np.zeros(300)
+    n = 2 * ident.BLOCK_ROWS + 300
+    assert n >= ident.LARGE_BANK
+    big, small = ident.IdentState.initial(n, cfg), ident.IdentState.initial(4, cfg)
+    course, rate, w = np.zeros(n), np.zeros(n), np.zeros(n)
     for k in range(300):
         if k % 25 == 0:
-            w = rng.choice([-1.0, 0.0, 1.0], 300)
+            w = rng.choice([-1.0, 0.0, 1.0], n)
         rate = w + (rate - w) * np.exp(-DT / 0.25)
         course = course + rate * DT
+        before, kept = big, big.cost.copy()
         big = ident.update(big, course, w, cfg)
         small = ident.update(small, course[:4], w[:4], cfg)
+        assert np.array_equal(before.cost, kept)  # the last state is not overwritten by the next update
     assert np.allclose(big.cost[:4], small.cost) and np.allclose(big.lag_s[:4], small.lag_s)
+    assert np.allclose(big.cost[-4:], ident.update(before, course, w, cfg).cost[-4:])
     assert abs(float(small.lag_s[0]) - 0.25) < 0.03

@@ -86,8 +86,25 @@ def path_length_as(r_m: Any, phi_rad: Any, rho_m: Any, inside: Any) -> Any:
         if r_m <= 0.0:
             return 0.0
         return _length_cc(r_m, p, rho_m, xp) if inside else _length_cs(r_m, p, rho_m, xp)
-    length = xp.where(inside, _length_cc(r_m, p, rho_m, xp), _length_cs(r_m, p, rho_m, xp))
-    return xp.where(r_m > 0.0, length, 0.0)
+    r, p, rho, inside = np.broadcast_arrays(r_m, p, rho_m, inside)
+    if r.ndim == 1 and r.size >= SUBSET_MIN:  # each branch on its own elements (few are inside D)
+        length = _length_cs(r, p, rho, xp)
+        cc = np.nonzero(inside)[0]
+        if cc.size:
+            length[cc] = _length_cc(r[cc], p[cc], rho[cc], xp)
+    else:
+        length = xp.where(inside, _length_cc(r, p, rho, xp), _length_cs(r, p, rho, xp))
+    return xp.where(r > 0.0, length, 0.0)
+
+
+SUBSET_MIN = 64  # from this many elements the CC branch is evaluated on its own elements only
+
+
+def length_behind(r_m: Any, rho_m: Any) -> Any:
+    """L(r, pi; rho): the target straight behind. Half a turn and a bit more on the left circle,
+    then the tangent, whose length is r (the circle's centre is rho abeam, the target r behind)."""
+    xp = namespace(r_m, rho_m)
+    return rho_m * (PI + 2.0 * xp.arctan2(rho_m, r_m)) + r_m
 
 
 def length_gap(r_m: Any, rho_m: Any) -> tuple[Any, Any]:
@@ -147,9 +164,11 @@ def bearing_for_length(
     r = xp.asarray(r_m)
     target = xp.asarray(length_m)
     rho = xp.asarray(rho_m)
+    l_pi = length_behind(r, rho) if l_pi_m is None else l_pi_m
+    if xp is scalar and (target <= r or target >= l_pi):  # the clamped ends (below), without the rest
+        return 0.0 if target <= r else PI
     near = r < 2.0 * rho
     pb = xp.where(near, xp.arcsin(xp.clip(r / (2.0 * rho), 0.0, 1.0)), HALF_PI)
-    l_pi = path_length(r, PI + 0.0 * r, rho) if l_pi_m is None else l_pi_m
     gap_lo = xp.where(near, 2.0 * rho * pb, l_pi)
     gap_hi = xp.where(near, 2.0 * rho * (PI - pb), l_pi)
     low_branch = target <= gap_lo

@@ -25,13 +25,13 @@ period ending now (rad/s), the period (s). Units in names. Arrays of N UAVs (num
 is N x candidates; the companion calls it with N = 1). A candidate with dead time d is the
 zero-dead-time candidate of its lag delayed by d periods, so only the lags are stepped and
 their last predictions kept (:class:`IdentState`); the bank's arithmetic is N x lags, its
-scoring N x lags x dead times.
+scoring N x lags x dead times, done in blocks of UAVs that stay in cache (:func:`_score`).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 
 import numpy as np
@@ -53,6 +53,30 @@ class IdentConfig:
     min_evidence: int = 1  # the prior stands until this many excited periods
 
 
+LARGE_BANK = 256  # from this many UAVs the bank reuses its memory and reduces short axes column by column
+
+
+@dataclass
+class BankBuffers:
+    """The memory a large bank (N >= ``LARGE_BANK``) reuses from tick to tick.
+
+    At 10,000 UAVs the cost is 8 MB; a fresh array of that size each tick costs its page
+    faults (0.2 s of a simulated second). So an update writes the new cost into ``spare`` and
+    leaves the old cost as the next spare: the cost array of a large bank's state is
+    overwritten by the update after next (the state before last is consumed; the last stands).
+    """
+
+    spare: np.ndarray | None = None  # the cost array of the state before the current one
+
+    def swap(self, cost: np.ndarray) -> np.ndarray:
+        """Memory for the next cost (the spare when it fits); ``cost`` becomes the spare."""
+        out = self.spare
+        if out is None or out.shape != cost.shape or out is cost:
+            out = np.empty_like(cost)
+        self.spare = cost
+        return out
+
+
 @dataclass
 class IdentState:
     """The model bank of N UAVs (arrays).
@@ -71,6 +95,7 @@ class IdentState:
     lag_s: np.ndarray  # (N,) current estimate of tau
     dead_s: np.ndarray  # (N,) current estimate of the dead time
     evidence: np.ndarray  # (N,) excited periods seen
+    buffers: BankBuffers = field(default_factory=BankBuffers)  # shared along a run (large banks)
 
     @staticmethod
     def initial(n: int, cfg: IdentConfig) -> IdentState:
@@ -117,6 +142,24 @@ def _order(head: int) -> tuple[int, ...]:
     return tuple((head - d) % len(DEAD_TICKS) for d in DEAD_TICKS)
 
 
+def last_axis_extremes(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The least and greatest of ``a`` along its last (short, candidate) axis.
+
+    numpy reduces a short contiguous axis one row at a time: for 10,000 rows of 15 candidates
+    that is 6x slower than the 14 elementwise minimum/maximum passes over the columns done here.
+    For a few rows (the companion's one) the plain reduction is fewer calls.
+    """
+    if a.shape[0] < LARGE_BANK:
+        return a.min(axis=-1), a.max(axis=-1)
+    lo = a[..., 0].copy()
+    hi = lo.copy()
+    for k in range(1, a.shape[-1]):
+        col = a[..., k]
+        np.minimum(lo, col, out=lo)
+        np.maximum(hi, col, out=hi)
+    return lo, hi
+
+
 MAX_GAP_PERIODS = 25  # a late tick steps the models through at most this many periods
 
 
@@ -155,53 +198,75 @@ def update(
     rate += u
     head = (state.head + 1) % len(DEAD_TICKS)
     past = (*state.past[:head], step, *state.past[head + 1 :])  # the oldest slot gives way (no copy)
-    span = (*state.span[:head], (step.min(axis=1), step.max(axis=1)), *state.span[head + 1 :])
+    span = (*state.span[:head], last_axis_extremes(step), *state.span[head + 1 :])
     course = np.asarray(course_rad, dtype=float)
     if not fresh:
         course = np.full_like(course, np.nan)
     seen = np.isfinite(state.course_prev) & np.isfinite(course)
     if not seen.any():  # nothing to score: the models stepped, the evidence stands
-        return IdentState(rate, past, head, span, state.cost, course, state.lag_s, state.dead_s, state.evidence)
+        return IdentState(
+            rate, past, head, span, state.cost, course, state.lag_s, state.dead_s, state.evidence, state.buffers
+        )
     meas = np.where(seen, np.nan_to_num(course) - np.where(seen, state.course_prev, 0.0), 0.0)
     meas = (meas + math.pi) % (2.0 * math.pi) - math.pi  # the course change, wrapped to [-pi, pi)
     lo = np.min([lo_hi[0] for lo_hi in span], axis=0)  # the candidates' spread, from the ring's per-slot extremes
     hi = np.max([lo_hi[1] for lo_hi in span], axis=0)
     excited = seen & (hi - lo > cfg.excitation_rad)
     if not excited.any():
-        return IdentState(rate, past, head, span, state.cost, course, state.lag_s, state.dead_s, state.evidence)
-    lam = math.exp(-dt / cfg.memory_s)
+        return IdentState(
+            rate, past, head, span, state.cost, course, state.lag_s, state.dead_s, state.evidence, state.buffers
+        )
     order = _order(head)  # each dead time's prediction is its lag's from d periods ago
-    big = meas.shape[0] >= 256  # many UAVs: memory passes cost; few (the companion's one): numpy calls do
-    if excited.all() and big:  # each (N, T) error slab added straight into the forgotten cost
-        cost = state.cost * lam
-        for d, k in enumerate(order):
-            e = meas[:, None] - past[k]  # a period's change is far below pi
-            e *= e
-            cost[:, d, :] += e
-    else:
-        err2 = np.subtract(meas[:, None, None], np.stack([past[k] for k in order], axis=1))
-        np.square(err2, out=err2)
-        if excited.all():
-            cost = state.cost * lam
-            cost += err2
-        else:
-            cost = np.where(excited[:, None, None], lam * state.cost + err2, state.cost)
     evidence = state.evidence + excited
-    lag, dead = _estimate(cost, evidence, cfg)
-    return IdentState(rate, past, head, span, cost, course, lag, dead, evidence)
+    cost, lag, dead = _score(state, past, order, meas, excited, cfg)
+    lag = np.where(evidence < cfg.min_evidence, cfg.prior_lag_s, lag)
+    dead = np.where(evidence < cfg.min_evidence, cfg.prior_dead_s, dead)
+    return IdentState(rate, past, head, span, cost, course, lag, dead, evidence, state.buffers)
 
 
-def _estimate(cost: np.ndarray, evidence: np.ndarray, cfg: IdentConfig) -> tuple[np.ndarray, np.ndarray]:
-    n = cost.shape[0]
-    best = cost.reshape(n, -1).min(axis=1)
-    j = cost + cfg.prior_weight * best[:, None, None] * _penalty(cfg)[None]
-    flat = j.reshape(n, -1).argmin(axis=1)
-    di, ti = np.unravel_index(flat, j.shape[1:])
-    # Parabola through the neighbours on the lag axis (the grid is uneven: use the real abscissae).
-    lag = refine_on_grid(TAUS, j[np.arange(n), di, :], ti)
-    dead = np.asarray(DEAD_TICKS)[di] * cfg.dt_s
-    none = evidence < cfg.min_evidence
-    return np.where(none, cfg.prior_lag_s, lag), np.where(none, cfg.prior_dead_s, dead)
+BLOCK_ROWS = 1024  # UAVs scored at a time: a block's bank (0.9 MB) and its temporaries stay in cache
+
+
+def _score(
+    state: IdentState,
+    past: tuple[np.ndarray, ...],
+    order: tuple[int, ...],
+    meas: np.ndarray,
+    excited: np.ndarray,
+    cfg: IdentConfig,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The forgotten cost after this period's errors, and each UAV's least penalised (lag, dead time).
+
+    Block by block of ``BLOCK_ROWS`` UAVs: at 10,000 UAVs the bank is 8 MB, and each pass of
+    numpy over all of it (the forgetting, the errors, the penalty, the argmin) went to memory;
+    in blocks every pass after the first finds its data in cache. The unexcited keep their cost.
+    """
+    n = meas.shape[0]
+    lam = math.exp(-cfg.dt_s / cfg.memory_s)
+    every = bool(excited.all())
+    forget = lam if every else np.where(excited, lam, 1.0)[:, None, None]
+    cost = state.buffers.swap(state.cost) if n >= LARGE_BANK else np.empty_like(state.cost)
+    penalty = cfg.prior_weight * _penalty(cfg)[None]
+    lag, dead = np.empty(n), np.empty(n)
+    for a in range(0, n, BLOCK_ROWS):
+        b = min(n, a + BLOCK_ROWS)
+        rows = slice(a, b)
+        err2 = np.stack([past[k][rows] for k in order], axis=1)  # (m, D, T) by dead time
+        np.subtract(meas[rows, None, None], err2, out=err2)  # a period's change is far below pi
+        err2 *= err2
+        if not every:
+            err2 *= excited[rows, None, None]
+        c = cost[rows]
+        np.multiply(state.cost[rows], forget if every else forget[rows], out=c)
+        c += err2
+        best = c.reshape(b - a, -1).min(axis=1)
+        j = np.multiply(penalty, best[:, None, None], out=err2)
+        j += c
+        di, ti = np.unravel_index(j.reshape(b - a, -1).argmin(axis=1), j.shape[1:])
+        # Parabola through the neighbours on the lag axis (the grid is uneven: use the real abscissae).
+        lag[rows] = refine_on_grid(TAUS, j[np.arange(b - a), di, :], ti)
+        dead[rows] = np.asarray(DEAD_TICKS)[di] * cfg.dt_s
+    return cost, lag, dead
 
 
 def refine_on_grid(grid: np.ndarray, cost: np.ndarray, best: np.ndarray) -> np.ndarray:

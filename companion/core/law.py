@@ -57,6 +57,7 @@ from companion.core.dubins import (
     bearing_for_length,
     heading_to_target,
     in_region,
+    length_behind,
     length_gap,
     path_length,
     path_length_as,
@@ -487,7 +488,7 @@ def _steer(
     homing = xp.logical_and(locked_prev, geo["length"] / v < cfg.home_T_s)
     optimal = xp.logical_or(homing, xp.logical_not(absorbing))
     need = xp.where(optimal, xp.minimum(need, geo["length"]), need)
-    l_pi = path_length(r, PI + 0.0 * r, rho)
+    l_pi = length_behind(r, rho)
     p_d = bearing_for_length(r, need, rho, state.p_guess, l_pi_m=l_pi)
     p_b = xp.arcsin(xp.clip(r / (2.0 * rho), 0.0, 1.0))
     cliff = xp.logical_and(xp.logical_and(low, p_b - p < cfg.cliff_rad), need < geo["top"] + v * cfg.gap_tol_s)

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.core.ident import refine_on_grid
+from companion.core.ident import last_axis_extremes, refine_on_grid
 
 TAUS_S = (0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5, 0.6, 0.7, 0.8, 1.0, 1.2)
 
@@ -103,7 +103,8 @@ def update(
     if not all_measured:
         err = np.where(measured[:, None, None], err, 0.0)
     e2 = np.einsum("nck,nck->nk", err, err)
-    spread = np.hypot(*(pred.max(axis=2) - pred.min(axis=2)).T)
+    lo, hi = last_axis_extremes(pred)
+    spread = np.hypot(*(hi - lo).T)
     excited = started & measured & (spread > cfg.excitation_m_s)
     lam = math.exp(-dt / cfg.memory_s)
     if excited.all():
@@ -124,7 +125,7 @@ def _estimate(cost: np.ndarray, evidence: np.ndarray, cfg: VelocityIdentConfig) 
     taus = np.asarray(TAUS_S)
     eps = 0.05
     penalty = np.log((taus + eps) / (cfg.prior_lag_s + eps)) ** 2
-    best = cost.min(axis=1)
+    best = last_axis_extremes(cost)[0]
     j = cost + cfg.prior_weight * best[:, None] * penalty[None, :]
     vertex = refine_on_grid(taus, j, j.argmin(axis=1))
     return np.where(evidence < cfg.min_evidence, cfg.prior_lag_s, vertex)
