@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import pytest
@@ -53,13 +55,17 @@ def test_paper_law_fails_under_the_same_condition() -> None:
     assert not s["ok"]
 
 
+def _sim2_seed(seed: int) -> dict:
+    return fly("sim2_random50", DISTURBED + TOLD + ["control.law=robust", f"sim.seed={seed}"])
+
+
 @pytest.mark.slow
 def test_sim2_fifty_uavs_twenty_seeds() -> None:
     good = 0
-    for seed in range(20):
-        s = fly("sim2_random50", DISTURBED + TOLD + ["control.law=robust", f"sim.seed={seed}"])
-        assert s["arrived"] == 50, (seed, s["arrived"])
-        good += s["spread_s"] <= 0.25 and s["ratio"] <= 1.25
+    with ProcessPoolExecutor(max_workers=min(2, os.cpu_count() or 1)) as pool:  # the seeds are independent
+        for seed, s in enumerate(pool.map(_sim2_seed, range(20))):
+            assert s["arrived"] == 50, (seed, s["arrived"])
+            good += s["spread_s"] <= 0.25 and s["ratio"] <= 1.25
     assert good >= 19
 
 

@@ -87,6 +87,8 @@ def path_length_as(r_m: Any, phi_rad: Any, rho_m: Any, inside: Any) -> Any:
             return 0.0
         return _length_cc(r_m, p, rho_m, xp) if inside else _length_cs(r_m, p, rho_m, xp)
     r, p, rho, inside = np.broadcast_arrays(r_m, p, rho_m, inside)
+    if r.size <= PER_ELEMENT_MAX:
+        return _per_element(path_length_as, r, p, rho, inside)
     if r.ndim == 1 and r.size >= SUBSET_MIN:  # each branch on its own elements (few are inside D)
         length = _length_cs(r, p, rho, xp)
         cc = np.nonzero(inside)[0]
@@ -161,6 +163,8 @@ def bearing_for_length(
     caller that has L(r, pi) already passes it as ``l_pi_m``.
     """
     xp = namespace(r_m, length_m, rho_m)
+    if xp is not scalar and np.size(r_m) * np.size(length_m) * np.size(rho_m) <= PER_ELEMENT_MAX:
+        return _per_element(bearing_for_length, r_m, length_m, rho_m, guess_rad, tol_m, l_pi_m)
     r = xp.asarray(r_m)
     target = xp.asarray(length_m)
     rho = xp.asarray(rho_m)
@@ -199,6 +203,28 @@ def bearing_for_length(
     p = xp.where(xp.logical_and(gap_lo < target, target < gap_hi), PI - pb, x)
     p = xp.where(target <= r, 0.0, p)
     return xp.where(target >= l_pi, PI, p)
+
+
+PER_ELEMENT_MAX = 8  # up to this many UAVs L and its inverse run the scalar path per UAV: a tenth of numpy's calls
+
+
+def _per_element(fn: Any, *args: Any) -> np.ndarray:
+    """``fn`` on plain floats, element by element, over the broadcast arrays (``None`` passed as is).
+
+    A numpy call costs about a microsecond whatever its size; L is some forty of them and the
+    inverse's bracketed Newton thirty an iteration, so for the two to five UAVs of a paper
+    scenario the scalar path, one UAV at a time, is several times faster, with the same arithmetic.
+    """
+    given = [i for i, a in enumerate(args) if a is not None and not isinstance(a, float)]
+    shaped = np.broadcast_arrays(*(np.asarray(args[i], dtype=float) for i in given))
+    out = np.empty(shaped[0].shape)
+    flat = [a.ravel() for a in shaped]
+    call = list(args)
+    for k in range(out.size):
+        for i, a in zip(given, flat, strict=True):
+            call[i] = float(a[k])
+        out.flat[k] = fn(*call)
+    return out
 
 
 def heading_to_target(x_m: Any, y_m: Any, theta_rad: Any, xt_m: Any, yt_m: Any) -> tuple[Any, Any]:

@@ -228,12 +228,12 @@ def paper_step(obs: Obs, neighbour_max: Any, state: LawState, cfg: LawConfig) ->
     lag = t_d - t_own
     synced = xp.where(state.synced, lag <= cfg.sync_leave_s, lag <= cfg.sync_enter_s)
     sigma = xp.where(phi >= 0.0, 1.0, -1.0)  # sgn(0) taken as +1 so phi = 0 can still open
-    p_d = bearing_for_length(r, v * t_d, rho)
+    p_d = bearing_for_length(r, v * t_d, rho, state.p_guess)  # (the last tick's bearing: the solver's start)
     omega_p = xp.clip(cfg.k_theta * wrap_pi(phi - sigma * p_d, xp), -wbar, wbar)
     use_opt = xp.logical_or(in_region(r, phi, rho), synced)
     omega = xp.where(use_opt, optimal_rate(r, phi, wbar, rho), omega_p)
     every_crossing = xp.logical_or(synced, True)  # the paper counts any crossing (True, shaped like synced)
-    return omega, t_own, replace(state, synced=synced), every_crossing
+    return omega, t_own, replace(state, synced=synced, p_guess=p_d), every_crossing
 
 
 def robust_step(obs: Obs, neighbour_max: Any, state: LawState, cfg: LawConfig) -> tuple[Any, Any, LawState, Any]:
