@@ -141,3 +141,18 @@ def test_a_large_batch_prices_each_branch_as_one_uav_does() -> None:
     one = [path_length_as(float(r[i]), float(phi[i]), float(rho[i]), bool(inside[i])) for i in range(n)]
     assert inside.any() and (~inside).any()
     assert np.allclose(vec, one, rtol=0.0, atol=1e-12)
+
+
+def test_a_few_uavs_take_the_scalar_path_one_by_one_with_the_same_figures() -> None:
+    """Up to PER_ELEMENT_MAX elements the array call loops the scalar path; above, numpy."""
+    from companion.core.dubins import PER_ELEMENT_MAX
+
+    rng = np.random.default_rng(11)
+    for n in (1, 3, PER_ELEMENT_MAX, PER_ELEMENT_MAX + 1):
+        r, phi = rng.uniform(0.05, 8.0, n), rng.uniform(-math.pi, math.pi, n)
+        length = r + rng.uniform(0.0, 6.0, n)
+        got_l, got_p = path_length(r, phi, 1.3), bearing_for_length(r, length, 1.3, np.full(n, 0.4))
+        assert got_l.shape == got_p.shape == (n,)
+        for i in range(n):
+            assert got_l[i] == pytest.approx(path_length(float(r[i]), float(phi[i]), 1.3), abs=1e-12)
+            assert got_p[i] == pytest.approx(bearing_for_length(float(r[i]), float(length[i]), 1.3, 0.4), abs=1e-7)
