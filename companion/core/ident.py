@@ -53,6 +53,13 @@ class IdentConfig:
     min_evidence: int = 1  # the prior stands until this many excited periods
 
 
+COST_DTYPE = np.float32
+"""The bank's cost (and its scoring temporaries) in single precision: the scoring is a few passes
+over N x 105 numbers, at 10,000 UAVs the simulator's largest cost, and half the bytes are ~10 %
+of a simulated second. A cost is a forgotten sum of some 400 squared course errors; candidates
+that matter differ in it by 1e-3 or more relative, far above float32's 6e-8 (the errors
+themselves are formed in double precision from double-precision predictions)."""
+
 LARGE_BANK = 256  # from this many UAVs the bank reuses its memory and reduces short axes column by column
 
 
@@ -90,7 +97,7 @@ class IdentState:
     past: tuple[np.ndarray, ...]  # ring of D slots (N, T): the last D periods' predicted course changes [rad]
     head: int  # the ring slot of the newest period
     span: tuple[tuple[np.ndarray, np.ndarray], ...]  # per slot (N,) the least and greatest change over the lags
-    cost: np.ndarray  # (N, D, T) forgotten sum of squared course errors per (dead time, lag) [rad^2]
+    cost: np.ndarray  # (N, D, T) forgotten sum of squared course errors per (dead time, lag) [rad^2], COST_DTYPE
     course_prev: np.ndarray  # (N,) last measured course [rad] (NaN: none yet)
     lag_s: np.ndarray  # (N,) current estimate of tau
     dead_s: np.ndarray  # (N,) current estimate of the dead time
@@ -105,7 +112,7 @@ class IdentState:
             past=tuple(np.zeros((n, t)) for _ in range(d)),
             head=0,
             span=tuple((np.zeros(n), np.zeros(n)) for _ in range(d)),
-            cost=np.zeros((n, d, t)),
+            cost=np.zeros((n, d, t), dtype=COST_DTYPE),
             course_prev=np.full(n, np.nan),
             lag_s=np.full(n, cfg.prior_lag_s),
             dead_s=np.full(n, cfg.prior_dead_s),
@@ -244,14 +251,14 @@ def _score(
     n = meas.shape[0]
     lam = math.exp(-cfg.dt_s / cfg.memory_s)
     every = bool(excited.all())
-    forget = lam if every else np.where(excited, lam, 1.0)[:, None, None]
+    forget = lam if every else np.where(excited, lam, 1.0).astype(COST_DTYPE)[:, None, None]
     cost = state.buffers.swap(state.cost) if n >= LARGE_BANK else np.empty_like(state.cost)
     penalty = cfg.prior_weight * _penalty(cfg)[None]
     lag, dead = np.empty(n), np.empty(n)
     for a in range(0, n, BLOCK_ROWS):
         b = min(n, a + BLOCK_ROWS)
         rows = slice(a, b)
-        err2 = np.stack([past[k][rows] for k in order], axis=1)  # (m, D, T) by dead time
+        err2 = np.stack([past[k][rows] for k in order], axis=1, dtype=COST_DTYPE)  # (m, D, T) by dead time
         np.subtract(meas[rows, None, None], err2, out=err2)  # a period's change is far below pi
         err2 *= err2
         if not every:
