@@ -89,7 +89,8 @@ def test_the_overtaker_gives_way_and_the_overtaken_stands_on() -> None:
         np.array([[2.0]]), np.array([[2.0]]), np.array([[0.0]]), np.array([[math.pi]]), np.array([[True]])
     )
     assert crossing[0, 0] == 1.0
-    # abreast, the other a hair behind: not overtaking, so neither stands on (both give way)
+    # abreast, the other a hair behind: not overtaking, so both take the whole share (and the
+    # abreast rule, cbf.stands_on, lets the one with the other on its left close to 2 r_c only)
     abreast = cbf.shares(
         np.array([[0.011], [-0.011]]), np.array([[0.833], [-0.833]]), np.array([[0.054], [-0.0008]]),
         np.array([[-0.0008], [0.054]]), np.array([[True], [True]]),
@@ -99,13 +100,26 @@ def test_the_overtaker_gives_way_and_the_overtaken_stands_on() -> None:
     assert done.all() and sep >= 2 * R_C - 0.05, sep
 
 
-def test_abreast_each_turning_towards_a_target_beyond_the_other_keeps_apart() -> None:
+def test_abreast_each_turning_towards_a_target_beyond_the_other_keeps_apart_and_arrives() -> None:
     """Side by side the pair is at its closest now (t* = 0); the turn must still count (it closed to
-    0.83 m when it did not). Arriving from there is not yet asserted: held off each other, the two
-    fly on in parallel (issue 13's abreast deadlock)."""
+    0.83 m when it did not). Held off each other with equal barriers the two flew on in parallel
+    for ever (issue 13's abreast deadlock): now the one with the other on its right gives way (keeps
+    2 r_c + margin) and the other stands on, closing to no less than 2 r_c, so the give-way one
+    is pushed aside and they cross."""
     for gap in (1.2, 1.5):
-        sep, _, _ = fly([(0, gap / 2, 0), (0, -gap / 2, 0)], [(12, -3), (12, 3)], 1.0, 1.0, t_s=20)
+        sep, done, _ = fly([(0, gap / 2, 0), (0, -gap / 2, 0)], [(12, -3), (12, 3)], 1.0, 1.0, t_s=40)
         assert sep >= 2 * R_C, (gap, sep)
+        assert done.all(), gap
+
+
+def test_abreast_the_one_with_the_other_on_its_right_gives_way() -> None:
+    """Heading east side by side: the southern UAV has the northern one on its left and stands on."""
+    px, py = np.array([[0.0], [0.0]]), np.array([[1.0], [-1.0]])  # from the southern, from the northern
+    heading = np.zeros((2, 1))
+    on = cbf.stands_on(px, py, heading, heading, np.ones((2, 1), bool))
+    assert on[:, 0].tolist() == [True, False]
+    ahead = cbf.stands_on(np.array([[2.0]]), np.array([[0.3]]), heading[:1], heading[:1], np.ones((1, 1), bool))
+    assert not ahead[0, 0]  # the other ahead: overtaking, not abreast
 
 
 def test_a_neighbour_known_only_by_a_stale_prediction_is_kept_clear_of() -> None:

@@ -33,6 +33,12 @@ Right of way, deterministic, so that symmetric encounters do not deadlock:
   right (clockwise), as ships do (COLREG rule 14);
 - overtaking (the other is ahead within +-67.5 deg of our heading and we are behind it): the
   overtaker gives way with the whole share, the overtaken stands on (rule 13);
+- abreast (the same way, each abeam of the other): the one that has the other on its right gives
+  way (rule 15) and keeps 2 r_c + margin; the other stands on and keeps only 2 r_c
+  (:func:`stands_on`). With equal barriers a pair side by side, each wanting to turn towards a
+  target beyond the other, was held parallel for ever (both at their barrier, straight ahead the
+  rate closest to the law's): now the stand-on one may close into the other's margin and so
+  pushes it aside, and the promise (2 r_c) still binds both;
 - a neighbour that does not take part (arrived, hovering, stopped, withdrawn, or known only by a
   stale prediction) takes no share: we take it all, with the margin widened by its age.
 
@@ -98,6 +104,23 @@ def shares(
     overtaken = behind_i & i_ahead_of_j & same_way
     out = np.where(overtaking, 1.0, np.where(overtaken, 0.0, CROSSING_SHARE))
     return np.where(cooperative, out, 1.0)
+
+
+def stands_on(
+    px: np.ndarray, py: np.ndarray, heading_i: np.ndarray, heading_j: np.ndarray, cooperative: np.ndarray
+) -> np.ndarray:
+    """Abreast pairs: True where this UAV stands on (the other has it on its right and gives way).
+
+    ``px, py`` = p_j - p_i (N, K), headings of i (N, 1) and j (N, K); same way and each within
+    +-22.5 deg of the other's beam; ``cooperative``: the neighbour runs this filter now."""
+    d = np.hypot(px, py) + 1e-12
+    ci, si = np.cos(heading_i), np.sin(heading_i)
+    cj, sj = np.cos(heading_j), np.sin(heading_j)
+    same_way = ci * cj + si * sj > OVERTAKE_COS
+    abeam_i = np.abs(px * ci + py * si) / d <= OVERTAKE_COS
+    abeam_j = np.abs(px * cj + py * sj) / d <= OVERTAKE_COS
+    j_on_left_of_i = ci * py - si * px > 0.0  # then i is on j's right: j gives way, i stands on
+    return cooperative & same_way & abeam_i & abeam_j & j_on_left_of_i
 
 
 def constraints(
@@ -216,6 +239,8 @@ def filter_rate(
     coop = cooperative & moving & (age_s < cfg.stale_after_s)
     share = shares(ox_m - np.asarray(x_m)[:, None], oy_m - np.asarray(y_m)[:, None], th_i, heading_j, coop)
     safety = 2.0 * disk_radius_m + cfg.margin_m + cfg.stale_growth_m_s * np.maximum(age_s - cfg.stale_after_s, 0.0)
+    px, py = ox_m - np.asarray(x_m)[:, None], oy_m - np.asarray(y_m)[:, None]
+    safety = np.where(stands_on(px, py, th_i, heading_j, coop), 2.0 * disk_radius_m, safety)
     a, b, _ = constraints(
         x_m, y_m, theta_rad, speed_m_s, ox_m, oy_m, ovx_m_s, ovy_m_s, safety, share, valid, cfg, horizon_s
     )
