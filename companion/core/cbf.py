@@ -33,7 +33,7 @@ Right of way, deterministic, so that symmetric encounters do not deadlock:
   right (clockwise), as ships do (COLREG rule 14);
 - overtaking (the other is ahead within +-67.5 deg of our heading and we are behind it): the
   overtaker gives way with the whole share, the overtaken stands on (rule 13);
-- abreast (the same way, each abeam of the other): the one that has the other on its right gives
+- abreast (the same way, neither overtaking): the one that has the other on its right gives
   way (rule 15) and keeps 2 r_c + margin; the other stands on and keeps only 2 r_c
   (:func:`stands_on`). With equal barriers a pair side by side, each wanting to turn towards a
   target beyond the other, was held parallel for ever (both at their barrier, straight ahead the
@@ -78,6 +78,27 @@ class CbfConfig:
     min_lookahead_s: float = 0.5  # the turn's effect on the miss distance is weighed at least this far ahead
 
 
+def _encounter(
+    px: np.ndarray, py: np.ndarray, heading_i: np.ndarray, heading_j: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(overtaking, overtaken, abreast, j on i's left) for ``p = p_j - p_i`` and the two headings.
+
+    Overtaking: j is ahead of i within +-67.5 deg of i's heading, i behind j likewise, the two
+    going the same way; overtaken the mirror. Any other pair going the same way is abreast.
+    """
+    d = np.hypot(px, py) + 1e-12
+    ci, si = np.cos(heading_i), np.sin(heading_i)
+    cj, sj = np.cos(heading_j), np.sin(heading_j)
+    along_i, along_j = (px * ci + py * si) / d, (px * cj + py * sj) / d
+    same_way = ci * cj + si * sj > OVERTAKE_COS
+    overtaking = (along_i > OVERTAKE_COS) & (along_j > OVERTAKE_COS) & same_way
+    # the mirror: j is in i's stern sector and i in j's bow sector. (Read as "j a hair behind",
+    # two UAVs abreast were each the other's overtaken one: both stood on and flew into each other.)
+    overtaken = (-along_i > OVERTAKE_COS) & (-along_j > OVERTAKE_COS) & same_way
+    abreast = same_way & ~overtaking & ~overtaken
+    return overtaking, overtaken, abreast, ci * py - si * px > 0.0
+
+
 def shares(
     px: np.ndarray,
     py: np.ndarray,
@@ -90,18 +111,7 @@ def shares(
     ``px, py`` = p_j - p_i (N, K); headings of i (N, 1) and j (N, K); ``cooperative`` (N, K): the
     neighbour runs the same filter now. An overtaken UAV (the other behind it, overtaking) gets 0.
     """
-    d = np.hypot(px, py) + 1e-12
-    ci, si = np.cos(heading_i), np.sin(heading_i)
-    cj, sj = np.cos(heading_j), np.sin(heading_j)
-    ahead_of_i = (px * ci + py * si) / d > OVERTAKE_COS  # j is in front of i
-    i_behind_j = (px * cj + py * sj) / d > OVERTAKE_COS  # i is behind j (p points from i to j)
-    same_way = ci * cj + si * sj > OVERTAKE_COS
-    overtaking = ahead_of_i & i_behind_j & same_way
-    # the mirror: j is in i's stern sector and i in j's bow sector. (Read as "j a hair behind",
-    # two UAVs abreast were each the other's overtaken one: both stood on and flew into each other.)
-    behind_i = -(px * ci + py * si) / d > OVERTAKE_COS
-    i_ahead_of_j = -(px * cj + py * sj) / d > OVERTAKE_COS
-    overtaken = behind_i & i_ahead_of_j & same_way
+    overtaking, overtaken, _, _ = _encounter(px, py, heading_i, heading_j)
     out = np.where(overtaking, 1.0, np.where(overtaken, 0.0, CROSSING_SHARE))
     return np.where(cooperative, out, 1.0)
 
@@ -109,18 +119,10 @@ def shares(
 def stands_on(
     px: np.ndarray, py: np.ndarray, heading_i: np.ndarray, heading_j: np.ndarray, cooperative: np.ndarray
 ) -> np.ndarray:
-    """Abreast pairs: True where this UAV stands on (the other has it on its right and gives way).
-
-    ``px, py`` = p_j - p_i (N, K), headings of i (N, 1) and j (N, K); same way and each within
-    +-22.5 deg of the other's beam; ``cooperative``: the neighbour runs this filter now."""
-    d = np.hypot(px, py) + 1e-12
-    ci, si = np.cos(heading_i), np.sin(heading_i)
-    cj, sj = np.cos(heading_j), np.sin(heading_j)
-    same_way = ci * cj + si * sj > OVERTAKE_COS
-    abeam_i = np.abs(px * ci + py * si) / d <= OVERTAKE_COS
-    abeam_j = np.abs(px * cj + py * sj) / d <= OVERTAKE_COS
-    j_on_left_of_i = ci * py - si * px > 0.0  # then i is on j's right: j gives way, i stands on
-    return cooperative & same_way & abeam_i & abeam_j & j_on_left_of_i
+    """Abreast pairs: True where this UAV stands on (it has the other on its left: the other,
+    which has this one on its right, gives way). Same arguments as :func:`shares`."""
+    _, _, abreast, j_on_left = _encounter(px, py, heading_i, heading_j)
+    return cooperative & abreast & j_on_left
 
 
 def constraints(
@@ -237,9 +239,9 @@ def filter_rate(
     heading_j = np.arctan2(ovy_m_s, ovx_m_s)
     moving = np.hypot(ovx_m_s, ovy_m_s) > 0.05
     coop = cooperative & moving & (age_s < cfg.stale_after_s)
-    share = shares(ox_m - np.asarray(x_m)[:, None], oy_m - np.asarray(y_m)[:, None], th_i, heading_j, coop)
-    safety = 2.0 * disk_radius_m + cfg.margin_m + cfg.stale_growth_m_s * np.maximum(age_s - cfg.stale_after_s, 0.0)
     px, py = ox_m - np.asarray(x_m)[:, None], oy_m - np.asarray(y_m)[:, None]
+    share = shares(px, py, th_i, heading_j, coop)
+    safety = 2.0 * disk_radius_m + cfg.margin_m + cfg.stale_growth_m_s * np.maximum(age_s - cfg.stale_after_s, 0.0)
     safety = np.where(stands_on(px, py, th_i, heading_j, coop), 2.0 * disk_radius_m, safety)
     a, b, _ = constraints(
         x_m, y_m, theta_rad, speed_m_s, ox_m, oy_m, ovx_m_s, ovy_m_s, safety, share, valid, cfg, horizon_s
