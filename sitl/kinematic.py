@@ -217,7 +217,7 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
                 trim, np.hypot(plant.v1, plant.v2), v_cmd, dt * every, c.speed_hold_s, c.speed_trim_max, active
             )
             fwd, left = body_velocity(v_cmd * (1.0 + trim), w_nose, vstate.lag_s)
-            fwd_held, left_held = np.where(active, fwd, 0.0), np.where(active, left, 0.0)
+            fwd_held, left_held = _held(active, fwd, left)  # until the next tick, or until a UAV stops
             if cfg.control.identify:
                 yaw_mid = plant.yaw + 0.5 * dt * every * w_nose  # the autopilot turns it with the nose
                 sp1, sp2 = body_to_world(fwd_held, left_held, yaw_mid)
@@ -235,7 +235,7 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
                 reason[i] = f"left the arena at ({x[i]:.2f}, {y[i]:.2f}) m, t = {t:.2f} s"
             active &= ~out
             if out.any():
-                fwd_held, left_held = np.where(active, fwd, 0.0), np.where(active, left, 0.0)
+                fwd_held, left_held = _held(active, fwd, left)
         d2 = (x - xt) ** 2 + (y - yt) ** 2
         now_in = (d2 <= radius2) & active
         arrive = now_in & counts
@@ -249,7 +249,7 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
             for i in np.nonzero(arrive)[0]:
                 reason[i] = "arrived"
             active &= ~arrive
-            fwd_held, left_held = np.where(active, fwd, 0.0), np.where(active, left, 0.0)
+            fwd_held, left_held = _held(active, fwd, left)
         if n > 1 and k % sep_every == 0:
             sep_stats.update(t, x, y)
         if record and k % rec_every == 0:
@@ -318,6 +318,11 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
             summary["cause"] = f"{sep_stats.pairs} pairs closer than 2 r_c = {sep_stats.safe_m:g} m"
     summary["flags"] = flags(summary)
     return SimResult(summary, hist, k + 1, robot_steps)
+
+
+def _held(active: np.ndarray, fwd_m_s: np.ndarray, left_m_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The body setpoint the plant flies until the next tick: stopped UAVs hover (zero)."""
+    return np.where(active, fwd_m_s, 0.0), np.where(active, left_m_s, 0.0)
 
 
 FULL_PAIRS_N = 200  # up to this many UAVs the distance matrix is cheaper than sort and sweep
