@@ -154,6 +154,12 @@ class Plant:
     gust_tau_s: float = doc(2.0, "... and correlation time", low=0.0, strict=True)
     pose_noise_m: float = doc(0.0, "Gaussian noise on the position the law sees", low=0.0)
     heading_noise_rad: float = doc(0.0, "... and on the course", low=0.0)
+    loop_rate_hz: float = doc(
+        0.0,
+        "the rate the companion's loop really ticks at (0: `control.rate_hz`); an overloaded companion"
+        " computer ticks slower than configured",
+        low=0.0,
+    )
 
 
 @dataclass(frozen=True)

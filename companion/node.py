@@ -482,8 +482,8 @@ class Node:
             last_pose_mono_s = pose.received_mono_s
             # The identifiers step one period per tick: a tick far off the period (a stall) is
             # stepped through as whole periods and not scored (its course change spans them all).
-            ratio = 1.0 if last_tick is None else (tick_mono_s - last_tick) / period
-            periods, on_time = max(1, round(ratio)), abs(ratio - 1.0) <= 0.25
+            elapsed_s = None if last_tick is None else tick_mono_s - last_tick
+            periods, on_time = ident.tick_periods(elapsed_s, period)
             if cfg.control.identify:
                 # The course model holds at speed only: accelerating from hover, the course is the
                 # yaw, then the velocity's direction (one early fit read 0.83 s for a 0.2 s loop).
@@ -491,6 +491,7 @@ class Node:
                 istate = ident.update(istate, [course], [omega_prev], icfg, fresh and at_speed and on_time, periods)
             obs = self._obs(x_now, y_now, course, now, float(istate.lag_s[0]), float(istate.dead_s[0]))
             obs.fresh = fresh
+            obs.period_s = elapsed_s  # the loop as it runs (an overloaded computer ticks late)
             while self.peers.events:  # peer joins, leaves, withdrawals: into the log
                 self.event(self.peers.events.pop(0)[1])
             nmax = self.peers.neighbour_max(now)

@@ -155,6 +155,13 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
     sep_stats = Separation(2.0 * av.disk_radius_m)
     box = cfg.arena_box()
     every = max(1, int(round(1.0 / (cfg.control.rate_hz * dt)))) if cfg.control.rate_hz > 0 else 1
+    # The loop as it really ticks (plant.loop_rate_hz: an overloaded companion), which the
+    # companion measures and the identifiers step through as whole configured periods.
+    late = cfg.plant.loop_rate_hz > 0 and cfg.control.rate_hz > 0
+    if late:
+        every = max(1, int(round(1.0 / (cfg.plant.loop_rate_hz * dt))))
+    periods, on_time = ident.tick_periods(every * dt, lcfg.dt_s) if late else (1, True)
+    period_s = every * dt if late else None
 
     r0, phi0 = heading_to_target(x0, y0, th0, xt, yt)
     t0_each = path_length(r0, phi0, rho) / v_cmd
@@ -185,8 +192,8 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
             if noise.heading_noise_rad > 0:
                 thm = thm + rng.normal(0.0, noise.heading_noise_rad, n)
             if cfg.control.identify:
-                istate = ident.update(istate, thm, w_cmd, icfg)
-            obs = Obs(xm, ym, thm, xt, yt, v_cmd, wbar, now, istate.lag_s, istate.dead_s)
+                istate = ident.update(istate, thm, w_cmd, icfg, on_time, periods)
+            obs = Obs(xm, ym, thm, xt, yt, v_cmd, wbar, now, istate.lag_s, istate.dead_s, period_s=period_s)
             omega, value, new_state, cnt = step(obs, net.neighbour_max(n, now), state, lcfg)
             if av.enabled and av.method == "paper":
                 trig = avoidance.triggered(xm, ym, thm, v_cmd, rho, av.disk_radius_m, av.trigger_distance_m, active)
@@ -222,7 +229,7 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
                 yaw_mid = plant.yaw + 0.5 * dt * every * w_nose  # the autopilot turns it with the nose
                 sp1, sp2 = body_to_world(fwd_held, left_held, yaw_mid)
                 vstate = velocity_ident.update(
-                    vstate, np.stack([plant.v1, plant.v2], axis=1), np.stack([sp1, sp2], axis=1), vcfg
+                    vstate, np.stack([plant.v1, plant.v2], axis=1), np.stack([sp1, sp2], axis=1), vcfg, on_time, periods
                 )
         # The plant flies the held setpoint; stopped UAVs hover.
         plant.step(dt, fwd_held, left_held, w_cmd)

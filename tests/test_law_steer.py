@@ -54,3 +54,18 @@ def test_on_time_with_timing_jitter_flies_its_optimal_path_without_chatter() -> 
     assert entry is not None
     assert max(rates) < 0.05 * wbar, max(rates)
     assert abs(entry - deadline) < 0.01, entry - deadline
+
+
+def test_the_law_steers_on_the_measured_period_and_the_configured_one_is_its_floor() -> None:
+    """``Obs.period_s``: the loop as it really ticks. None is the configured period exactly; a
+    late loop (0.1 s) caps the gain at 0.5 / 0.1 s, a fast tick never raises it past 0.5 / dt."""
+    cfg = LawConfig(dt_s=0.02, yaw_lag_s=0.2)
+    base = dict(x_m=0.0, y_m=0.0, theta_rad=0.03, xt_m=10.0, yt_m=0.0, speed_m_s=1.0, wbar_rad_s=1.0, now_s=100.0)
+
+    def omega(period_s: float | None) -> float:
+        w, *_ = step(Obs(**base, period_s=period_s), 100.0 + 10.0, LawState(), cfg)  # on time
+        return float(w)
+
+    assert omega(None) == omega(0.02)
+    assert omega(0.005) == omega(0.02)  # the configured period is the floor
+    assert abs(omega(0.1)) < 0.5 * abs(omega(0.02))  # a gentler loop for a slower tick

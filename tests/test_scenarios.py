@@ -97,3 +97,14 @@ def test_premature_crossing_is_a_fly_through_for_the_robust_law(tmp_path: Path) 
     assert robust["fly_throughs"] >= 1 and robust["ok"], robust
     paper = run(load(cfg, ["control.law=paper", "mission.arrival_radius_m=0.05"]), record=False).summary
     assert paper["t_first_s"] < 1.0 and not paper["ok"]
+
+
+@pytest.mark.parametrize("name", ["table1_set2", "ring10"])
+def test_a_companion_whose_loop_ticks_slower_than_configured_still_arrives(name: str) -> None:
+    """An overloaded companion computer: configured for 50 Hz, its loop really ticks at 20 Hz
+    (SITL, 30 processes on two slow cores: 45-56 ms ticks). The law steers on the period it
+    measures; believing the configured one, table1_set2 did not converge and ring10 spread 1.3 s."""
+    s = fly(name, DISTURBED + ["control.law=robust", "plant.loop_rate_hz=20"])
+    assert s["arrived"] == s["n"] and s["left_arena"] == 0, s
+    assert s["spread_s"] <= 0.05, s
+    assert s["ratio"] <= 1.15, s

@@ -168,6 +168,15 @@ def last_axis_extremes(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 MAX_GAP_PERIODS = 25  # a late tick steps the models through at most this many periods
+ON_TIME_TOL = 0.25  # a tick this far (fraction of the period) off its period is not scored
+
+
+def tick_periods(elapsed_s: float | None, period_s: float) -> tuple[int, bool]:
+    """How many whole periods a tick ``elapsed_s`` after the last one spans, and whether it came
+    on time (within ``ON_TIME_TOL`` of one period): the identifiers model one fixed period, so a
+    late tick is stepped through as whole periods and not scored. ``None``: the first tick."""
+    ratio = 1.0 if elapsed_s is None else elapsed_s / period_s
+    return max(1, round(ratio)), abs(ratio - 1.0) <= ON_TIME_TOL
 
 
 def update(

@@ -28,7 +28,8 @@ chatters and never arrives. Every crossing of the arrival radius counts as an ar
   p_d the bearing whose optimal path has exactly the length left to the deadline and a
   feed-forward sigma * wbar * min(1, p_d / ramp) that equals omega* along that path. A UAV that is
   exactly on time flies the optimal path; one that is early opens its bearing; nothing toggles.
-  The gain is capped for the sampled loop (k_eff <= 0.5 / dt).
+  The gain is capped for the sampled loop (k_eff <= 0.5 / dt), dt the period the loop really
+  ticks at (measured, never below the configured one).
 - *Hysteresis* on the turn side sigma near phi = 0 and on D membership (L jumps across D); L is
   priced on the branch flown (a UAV a hair inside D still turning towards sees its arc), and the
   cliff guard holds there too: pricing CC while flying CS orbited the target at r = 2 rho.
@@ -146,6 +147,7 @@ class Obs:
     lag_s: Any = None  # believed course lag now (identified); None: LawConfig.yaw_lag_s
     dead_s: Any = 0.0  # believed dead time of the course response
     fresh: Any = True  # the pose is a new sample (False: one an earlier tick already had, carried)
+    period_s: Any = None  # measured time since the last tick (None: LawConfig.dt_s, the loop as configured)
 
 
 @dataclass(slots=True)
@@ -295,8 +297,14 @@ def _predict(obs: Obs, state: LawState, cfg: LawConfig, lag: Any, xp: Any) -> di
     average). Near the target the position prediction must not fly past it (L would jump to
     ~2 pi rho behind it): the horizon shrinks to half the remaining distance.
     """
-    v, dt = obs.speed_m_s, cfg.dt_s
-    dt_model = dt if dt > 0.0 else 1e-3
+    v = obs.speed_m_s
+    # The loop as it runs, not as configured: an overloaded computer ticks late, the last
+    # command was held that long, and this one will be held about as long (never less than
+    # the configured period). Believing 50 Hz while ticking at 20 Hz, the filter lagged the
+    # vehicle and the gain cap allowed 2.5 times its bound: the team spread 1.5 s (ring10).
+    elapsed = cfg.dt_s if obs.period_s is None else obs.period_s
+    dt_model = elapsed if elapsed > 0.0 else 1e-3
+    hold = xp.maximum(cfg.dt_s, elapsed)
     ex, ey, eth, w_a = propagate(
         state.est_x, state.est_y, state.est_th, v * dt_model, state.omega_cmd, state.omega_act, dt_model, lag
     )
@@ -307,7 +315,7 @@ def _predict(obs: Obs, state: LawState, cfg: LawConfig, lag: Any, xp: Any) -> di
     eth = xp.where(fresh, obs.theta_rad, blend(eth, obs.theta_rad, alpha, angle=True))
     coast = lag + obs.dead_s  # the rate now keeps acting this long before the new command does
     r_now = xp.hypot(obs.xt_m - ex, obs.yt_m - ey)
-    horizon = xp.minimum(coast + 0.5 * dt, 0.5 * r_now / v)
+    horizon = xp.minimum(coast + 0.5 * hold, 0.5 * r_now / v)
     theta_p = eth + coast * w_a
     theta_m = eth + 0.5 * coast * w_a
     x_p = ex + v * horizon * xp.cos(theta_m)
@@ -318,6 +326,7 @@ def _predict(obs: Obs, state: LawState, cfg: LawConfig, lag: Any, xp: Any) -> di
         "eth": eth,
         "w_a": w_a,
         "horizon": horizon,
+        "hold": hold,
         "x": x_p,
         "y": y_p,
         "theta": theta_p,
@@ -474,7 +483,7 @@ def _steer(
       less outside it (closing in), more inside. The cap falls away by itself when the length
       left fits a bearing below it: the UAV leaves the circle at the right moment.
     """
-    v, wbar, now, dt = obs.speed_m_s, obs.wbar_rad_s, obs.now_s, cfg.dt_s
+    v, wbar, now, hold = obs.speed_m_s, obs.wbar_rad_s, obs.now_s, pred["hold"]
     r, p, side, near, low = geo["r"], geo["p"], geo["side"], geo["near"], geo["low"]
     locked_prev = team["locked_prev"]
     need = v * (com["use"] - now - pred["horizon"] - cfg.margin_s) + cfg.arrival_radius_m
@@ -500,7 +509,7 @@ def _steer(
     reachable = xp.logical_or(need < l_pi, capped)
     ramp = xp.clip(p_d / cfg.ff_ramp_rad, 0.0, 1.0)
     omega_ff = xp.where(reachable, side * wbar * ramp, 0.0)
-    k_eff = cfg.k_theta if dt <= 0.0 else min(cfg.k_theta, 0.5 / dt)
+    k_eff = cfg.k_theta if cfg.dt_s <= 0.0 else xp.minimum(cfg.k_theta, 0.5 / hold)
     # The error is signed: the UAV aims at the bearing side * p_d. Written as side * (|phi| - p_d)
     # it has the wrong sign whenever phi is on the other side of a side kept by the hysteresis:
     # positive feedback until phi leaves the band, then a flip (SITL: +-0.7 rad/s bursts on
