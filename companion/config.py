@@ -160,6 +160,9 @@ class Plant:
         " computer ticks slower than configured",
         low=0.0,
     )
+    loop_jitter_s: float = doc(
+        0.0, "... and each of its ticks a further 0 to this late (uniform): a loaded host's scheduler", low=0.0
+    )
 
 
 @dataclass(frozen=True)

@@ -480,15 +480,14 @@ class Node:
             course = pose.course_rad(0.5 * u.speed_m_s)
             fresh = pose.received_mono_s != last_pose_mono_s  # a new sample, not the one an earlier tick had
             last_pose_mono_s = pose.received_mono_s
-            # The identifiers step one period per tick: a tick far off the period (a stall) is
-            # stepped through as whole periods and not scored (its course change spans them all).
+            # The loop as it really ticks (an overloaded computer ticks late): the law, the
+            # identifiers and the trim all take the time since the last tick.
             elapsed_s = None if last_tick is None else tick_mono_s - last_tick
-            periods, on_time = ident.tick_periods(elapsed_s, period)
             if cfg.control.identify:
                 # The course model holds at speed only: accelerating from hover, the course is the
                 # yaw, then the velocity's direction (one early fit read 0.83 s for a 0.2 s loop).
                 at_speed = math.hypot(pose.vx_m_s, pose.vy_m_s) >= 0.8 * u.speed_m_s
-                istate = ident.update(istate, [course], [omega_prev], icfg, fresh and at_speed and on_time, periods)
+                istate = ident.update(istate, [course], [omega_prev], icfg, fresh and at_speed, elapsed_s)
             obs = self._obs(x_now, y_now, course, now, float(istate.lag_s[0]), float(istate.dead_s[0]))
             obs.fresh = fresh
             obs.period_s = elapsed_s  # the loop as it runs (an overloaded computer ticks late)
@@ -516,17 +515,15 @@ class Node:
                 trim,
                 speed_now,
                 u.speed_m_s,
-                period,
+                period if elapsed_s is None else elapsed_s,
                 c.speed_hold_s,
                 c.speed_trim_max,
-                fresh and on_time and speed_now >= 0.8 * u.speed_m_s,
+                fresh and speed_now >= 0.8 * u.speed_m_s,
             )
             forward, left = body_velocity(u.speed_m_s * (1.0 + trim), w_nose, float(vstate.lag_s[0]))
             if cfg.control.identify:
                 sp = body_to_world(forward, left, pose.theta_rad + 0.5 * period * w_nose)  # turned with the nose
-                vstate = velocity_ident.update(
-                    vstate, [[pose.vx_m_s, pose.vy_m_s]], [sp], vcfg, fresh and on_time, periods
-                )
+                vstate = velocity_ident.update(vstate, [[pose.vx_m_s, pose.vy_m_s]], [sp], vcfg, fresh, elapsed_s)
             await self.ap.send_setpoint(forward, down, float(omega), left)
             sent_mono_s = time.monotonic()
             self.last_setpoint_mono_s = sent_mono_s

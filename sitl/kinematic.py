@@ -156,12 +156,15 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
     box = cfg.arena_box()
     every = max(1, int(round(1.0 / (cfg.control.rate_hz * dt)))) if cfg.control.rate_hz > 0 else 1
     # The loop as it really ticks (plant.loop_rate_hz: an overloaded companion), which the
-    # companion measures and the identifiers step through as whole configured periods.
-    late = cfg.plant.loop_rate_hz > 0 and cfg.control.rate_hz > 0
-    if late:
+    # companion measures: the law and the identifiers take the time since the last tick.
+    # plant.loop_jitter_s: each tick a further uniform 0..jitter late (a loaded host's scheduler).
+    late = (cfg.plant.loop_rate_hz > 0 or cfg.plant.loop_jitter_s > 0) and cfg.control.rate_hz > 0
+    if late and cfg.plant.loop_rate_hz > 0:
         every = max(1, int(round(1.0 / (cfg.plant.loop_rate_hz * dt))))
-    periods, on_time = ident.tick_periods(every * dt, lcfg.dt_s) if late else (1, True)
+    jitter_steps = int(round(cfg.plant.loop_jitter_s / dt)) if late else 0
+    tick_rng = np.random.default_rng(cfg.sim.seed + 1)  # its own stream: the others' draws stay as they were
     period_s = every * dt if late else None
+    tick_k, next_tick_k = -every, 0  # the last tick's step and the next one's
 
     r0, phi0 = heading_to_target(x0, y0, th0, xt, yt)
     t0_each = path_length(r0, phi0, rho) / v_cmd
@@ -184,7 +187,14 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
     for k in range(steps_total):
         now = k * dt
         net.deliver(k, now)
-        if k % every == 0:
+        if k == next_tick_k:
+            if late:  # the loop as it ticked: the time since the last tick, the next one drawn
+                period_s = (k - tick_k) * dt
+                next_tick_k = k + every + (int(tick_rng.integers(0, jitter_steps + 1)) if jitter_steps else 0)
+            else:
+                next_tick_k = k + every
+            tick_k = k
+            hold_s = every * dt if period_s is None else period_s
             xm, ym, thm = plant.p1, plant.p2, plant.course_rad()
             if noise.pose_noise_m > 0:
                 xm = xm + rng.normal(0.0, noise.pose_noise_m, n)
@@ -192,7 +202,7 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
             if noise.heading_noise_rad > 0:
                 thm = thm + rng.normal(0.0, noise.heading_noise_rad, n)
             if cfg.control.identify:
-                istate = ident.update(istate, thm, w_cmd, icfg, on_time, periods)
+                istate = ident.update(istate, thm, w_cmd, icfg, elapsed_s=period_s)
             obs = Obs(xm, ym, thm, xt, yt, v_cmd, wbar, now, istate.lag_s, istate.dead_s, period_s=period_s)
             omega, value, new_state, cnt = step(obs, net.neighbour_max(n, now), state, lcfg)
             if av.enabled and av.method == "paper":
@@ -221,16 +231,15 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
             w_nose = plant.rate.copy()
             c = cfg.control
             trim = speed_trim(
-                trim, np.hypot(plant.v1, plant.v2), v_cmd, dt * every, c.speed_hold_s, c.speed_trim_max, active
+                trim, np.hypot(plant.v1, plant.v2), v_cmd, hold_s, c.speed_hold_s, c.speed_trim_max, active
             )
             fwd, left = body_velocity(v_cmd * (1.0 + trim), w_nose, vstate.lag_s)
             fwd_held, left_held = _held(active, fwd, left)  # until the next tick, or until a UAV stops
             if cfg.control.identify:
-                yaw_mid = plant.yaw + 0.5 * dt * every * w_nose  # the autopilot turns it with the nose
+                yaw_mid = plant.yaw + 0.5 * hold_s * w_nose  # the autopilot turns it with the nose
                 sp1, sp2 = body_to_world(fwd_held, left_held, yaw_mid)
-                vstate = velocity_ident.update(
-                    vstate, np.stack([plant.v1, plant.v2], axis=1), np.stack([sp1, sp2], axis=1), vcfg, on_time, periods
-                )
+                v_now, sp_now = np.stack([plant.v1, plant.v2], axis=1), np.stack([sp1, sp2], axis=1)
+                vstate = velocity_ident.update(vstate, v_now, sp_now, vcfg, elapsed_s=period_s)
         # The plant flies the held setpoint; stopped UAVs hover.
         plant.step(dt, fwd_held, left_held, w_cmd)
         x, y = plant.p1, plant.p2

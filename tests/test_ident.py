@@ -80,3 +80,49 @@ def test_a_large_bank_scores_as_a_small_one() -> None:
     assert np.allclose(big.cost[:4], small.cost) and np.allclose(big.lag_s[:4], small.lag_s)
     assert np.allclose(big.cost[-4:], ident.update(before, course, w, cfg).cost[-4:])
     assert abs(float(small.lag_s[0]) - 0.25) < 0.03
+
+
+def _fly_late_loop(tau: float, tau_v: float, seconds: float, seed: int = 4):
+    """As :func:`_fly`, the loop ticking as an overloaded companion's did in SITL (a 20 ms period
+    ticking every 17-110 ms, 22 Hz on average): every call gets the time since the last tick,
+    and the setpoint is held in between (its lead follows the nose's rate at the tick)."""
+    rng = np.random.default_rng(seed)
+    plant = Plant(PlantParams(model="first_order", yaw_rate_lag_s=tau, velocity_lag_s=tau_v), [0.0], [0.0], [0.0], 1.0)
+    icfg = ident.IdentConfig(dt_s=DT, prior_lag_s=0.3)
+    vcfg = velocity_ident.VelocityIdentConfig(dt_s=DT, prior_lag_s=0.3)
+    ist, vst = ident.IdentState.initial(1, icfg), velocity_ident.VelocityIdentState.initial(1, vcfg)
+    omega, t, next_turn_s, elapsed = np.zeros(1), 0.0, 0.0, None
+    ticks = 0
+    while t < seconds:
+        new = omega
+        if t >= next_turn_s:
+            next_turn_s += 0.8
+            new = np.array([rng.choice([-1.0, -0.5, 0.0, 0.5, 1.0])])
+        ist = ident.update(ist, plant.course_rad(), omega, icfg, elapsed_s=elapsed)
+        fwd, left = body_velocity(np.ones(1), plant.rate, tau_v)  # led by the nose's rate (the gyro)
+        sp = np.stack(body_to_world(fwd, left, plant.yaw + 0.5 * DT * plant.rate), axis=1)  # as the companion
+        vst = velocity_ident.update(vst, np.stack([plant.v1, plant.v2], axis=1), sp, vcfg, elapsed_s=elapsed)
+        omega = new
+        elapsed = float(rng.choice([0.017, 0.03, 0.045, 0.06, 0.075, 0.11], p=[0.2, 0.2, 0.25, 0.15, 0.15, 0.05]))
+        for _ in range(round(elapsed / 0.001)):
+            plant.step(0.001, fwd, left, omega)
+        t += elapsed
+        ticks += 1
+    return float(ist.lag_s[0]), float(vst.lag_s[0]), int(ist.evidence[0]), ticks
+
+
+@pytest.mark.parametrize("tau", [0.1, 0.2, 0.35])
+def test_a_loop_ticking_late_and_unevenly_still_identifies_the_turn(tau: float) -> None:
+    """The identifiers model one fixed period: the loop as it ticks is stepped through as whole
+    periods with the remainder carried (model time follows the clock), and its ticks of about
+    one period are scored. Stepped one period a tick whatever its length, this loop scored 20
+    periods in 40 s and read 0.15, 0.27 and 0.44 s for these lags (and a 1.2 s lag for a 0.2 s
+    loop in SITL). The course is the nose here (no velocity lag)."""
+    lag, _, evidence, ticks = _fly_late_loop(tau, 0.0, 40.0)
+    assert evidence >= 0.1 * ticks, (evidence, ticks)  # the ticks of one period teach
+    assert abs(lag - tau) <= 0.1 * tau, lag
+
+
+def test_a_loop_ticking_late_and_unevenly_still_identifies_the_velocity_loop() -> None:
+    _, lag_v, _, _ = _fly_late_loop(0.2, 0.2, 40.0)
+    assert abs(lag_v - 0.2) <= 0.03, lag_v

@@ -118,15 +118,18 @@ def test_sitl_paper_scenarios_arrive_together(tmp_path: Path) -> None:
 
 
 def test_ring10_ten_companions_on_two_cores_arrive_together(tmp_path: Path) -> None:
-    """10 fakes + 10 companions (20 processes on 2 cores, p99 tick error 4-20 ms): no loop.
+    """10 fakes + 10 companions (20 processes on 2 cores): no loop.
 
     The targets end inside twice the turning radius; before the commit on the shared deadline one
-    UAV's late raise took the whole team round a loop (ratio 2.7) or one UAV round alone.
+    UAV's late raise took the whole team round a loop (ratio 2.7) or one UAV round alone. How fast
+    the loops tick is the host's (46-49 Hz of 50 on a quiet host, 18.6 Hz on one 2.5x slower,
+    where the team arrived as well): not asserted here. That they never tick faster than
+    configured is (after a stall a loop re-phases, it does not burst).
     """
     (s,) = replay_json(str(ROOT / "mission_configs" / "ring10.toml"), "--out", str(tmp_path), timeout_s=300)
     assert s["arrived"] == 10 and s["spread_s"] <= 0.10, s
     assert s["ratio"] <= 1.3, s  # a loop costs 2 pi rho / v, about +6 s: ratio above 2
-    assert 45 < s["timing"]["rate_hz"] < 55
+    assert 0 < s["timing"]["rate_hz"] <= 50.5, s["timing"]
 
 
 def test_ctrl_c_stops_every_child_and_keeps_the_logs(tmp_path: Path) -> None:

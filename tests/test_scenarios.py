@@ -108,3 +108,17 @@ def test_a_companion_whose_loop_ticks_slower_than_configured_still_arrives(name:
     assert s["arrived"] == s["n"] and s["left_arena"] == 0, s
     assert s["spread_s"] <= 0.05, s
     assert s["ratio"] <= 1.15, s
+
+
+@pytest.mark.parametrize("name", ["table1_set2", "sim1_group4"])
+def test_a_companion_whose_loop_ticks_late_and_unevenly_still_arrives(name: str) -> None:
+    """The loop at 20 Hz for its 50 Hz, each tick a further 0-50 ms late (a loaded host's
+    scheduler, as SITL measured it: 17-110 ms ticks). The law's hold is the smoothed period:
+    taken from each tick, the jitter moved the own epoch up and down and the sticky deadline kept
+    every rise (42 small raises in sim1_group4, then a loop: spread 1.19 s; table1_set2 did not
+    converge). The identifiers score only ticks of one period (the rest teach a response to a
+    longer hold, which the law counts itself)."""
+    s = fly(name, ["plant.loop_rate_hz=20", "plant.loop_jitter_s=0.05"])
+    assert s["arrived"] == s["n"] and s["left_arena"] == 0, s
+    assert s["spread_s"] <= 0.1, s
+    assert s["ratio"] <= 1.15, s

@@ -31,7 +31,7 @@ scoring N x lags x dead times, done in blocks of UAVs that stay in cache (:func:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import lru_cache
 
 import numpy as np
@@ -50,7 +50,7 @@ class IdentConfig:
     memory_s: float = 8.0  # forgetting time constant, counted over excited periods only
     prior_weight: float = 0.05  # penalty per (log-lag unit)^2, relative to the best error
     excitation_rad: float = 2e-4  # candidates disagreeing by less than this per period: no evidence
-    min_evidence: int = 1  # the prior stands until this many excited periods
+    min_evidence: int = 5  # the prior stands until this many excited periods (two parameters: two read 1.2 s for 0.2)
 
 
 COST_DTYPE = np.float32
@@ -103,6 +103,7 @@ class IdentState:
     dead_s: np.ndarray  # (N,) current estimate of the dead time
     evidence: np.ndarray  # (N,) excited periods seen
     buffers: BankBuffers = field(default_factory=BankBuffers)  # shared along a run (large banks)
+    carry_s: float = 0.0  # the clock's time past the models' (|carry| <= half a period): tick_periods
 
     @staticmethod
     def initial(n: int, cfg: IdentConfig) -> IdentState:
@@ -168,15 +169,44 @@ def last_axis_extremes(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 MAX_GAP_PERIODS = 25  # a late tick steps the models through at most this many periods
-ON_TIME_TOL = 0.25  # a tick this far (fraction of the period) off its period is not scored
+ON_TIME_TOL = 0.25  # a tick this far (fraction of the period) off one period is not scored
 
 
-def tick_periods(elapsed_s: float | None, period_s: float) -> tuple[int, bool]:
-    """How many whole periods a tick ``elapsed_s`` after the last one spans, and whether it came
-    on time (within ``ON_TIME_TOL`` of one period): the identifiers model one fixed period, so a
-    late tick is stepped through as whole periods and not scored. ``None``: the first tick."""
-    ratio = 1.0 if elapsed_s is None else elapsed_s / period_s
-    return max(1, round(ratio)), abs(ratio - 1.0) <= ON_TIME_TOL
+def tick_periods(elapsed_s: float | None, carry_s: float, dt_s: float) -> tuple[int, float, bool]:
+    """The whole periods a tick spans, the time model time then trails the clock by, and whether
+    the tick is scored.
+
+    The models step in whole periods of ``dt_s``; what is left over is carried to the next tick,
+    so model time follows the clock within half a period however the loop ticks (a loaded
+    computer ticked every 17-110 ms for a 20 ms period): the dead-time ring stays aligned with
+    the commands. Only a tick within ``ON_TIME_TOL`` of one period is scored: what the bank
+    identifies is the response to a command held one period, the law adds a longer hold itself
+    (``law._predict``). Scored over several periods, the course's response to a setpoint held
+    50-100 ms read 0.36 s + 0.10 s dead for 0.2 s, and the law, counting the hold twice, missed
+    a 1 cm disc with every UAV (sim1_group4 at 20 Hz with jitter; 5 of 5 on the prior).
+    ``None``: exactly one period.
+    """
+    if elapsed_s is None:
+        return 1, carry_s, True
+    total = carry_s + elapsed_s
+    k = max(0, round(total / dt_s))
+    return k, total - k * dt_s, k == 1 and abs(elapsed_s - dt_s) <= ON_TIME_TOL * dt_s
+
+
+def _step(state: IdentState, u: np.ndarray, cfg: IdentConfig) -> IdentState:
+    """Every lag's filter through one period of the held command ``u`` (N, 1); the ring takes its
+    predicted course change (and the change's extremes over the lags)."""
+    a, keep = _decay(cfg.dt_s)
+    w_u = state.rate - u
+    step = w_u * keep
+    step += u * cfg.dt_s  # (N, T) each lag's course change over the period, no dead time
+    rate = w_u
+    rate *= a
+    rate += u
+    head = (state.head + 1) % len(DEAD_TICKS)
+    past = (*state.past[:head], step, *state.past[head + 1 :])  # the oldest slot gives way (no copy)
+    span = (*state.span[:head], last_axis_extremes(step), *state.span[head + 1 :])
+    return replace(state, rate=rate, past=past, head=head, span=span)
 
 
 def update(
@@ -185,59 +215,49 @@ def update(
     omega_held: np.ndarray,
     cfg: IdentConfig,
     fresh: bool = True,
-    periods: int = 1,
+    elapsed_s: float | None = None,
 ) -> IdentState:
-    """One control period: the course measured now, the command held over the period that ended.
+    """One tick: the course measured now, the command held since the last tick, the time since it.
 
     ``fresh`` False: the pose is the sample an earlier tick already had (a loaded machine, a slow
     link). The models still step with the command, but nothing is scored, here nor on the next
-    fresh sample (its change would span two periods): a repeated sample reads as "the course
-    stopped" and taught a 0.06 s lag in SITL under load.
+    fresh sample: a repeated sample reads as "the course stopped" and taught a 0.06 s lag in
+    SITL under load.
 
-    ``periods`` > 1: the tick came late, that many periods after the last (the loop stalled).
-    The command was held all along, so the models step through every period, and the course
-    change, which spans them all, is not scored: read as one period it is several times what
-    any slow candidate predicts, and taught 0.07 s for a 0.2 s loop after a 0.1 s stall.
+    ``elapsed_s`` (None: one period, ``cfg.dt_s``): the loop as it really ticked. The command was
+    held all along, so the models step through the whole periods the tick spans, the remainder
+    carried (:func:`tick_periods`); a tick of one period is scored, its measured change read
+    over the period. Stepped one period a tick whatever its length, the models drifted off the
+    clock: a loop ticking at 22 Hz for its 50 Hz scored 20 periods in 40 s and read 0.27 s for
+    0.2 s (tests/test_ident.py), in SITL 1.2 s from two.
     """
-    if periods > 1:
-        for _ in range(min(periods, MAX_GAP_PERIODS) - 1):
-            state = update(state, course_rad, omega_held, cfg, fresh=False)
-        fresh = False
-    dt = cfg.dt_s
-    a, keep = _decay(dt)
-    u = np.asarray(omega_held, dtype=float)[:, None]  # (N, 1) the command held over the period
-    w_u = state.rate - u
-    step = w_u * keep
-    step += u * dt  # (N, T) each lag's course change over the period, no dead time
-    rate = w_u
-    rate *= a
-    rate += u
-    head = (state.head + 1) % len(DEAD_TICKS)
-    past = (*state.past[:head], step, *state.past[head + 1 :])  # the oldest slot gives way (no copy)
-    span = (*state.span[:head], last_axis_extremes(step), *state.span[head + 1 :])
+    k, carry, on_time = tick_periods(elapsed_s, state.carry_s, cfg.dt_s)
     course = np.asarray(course_rad, dtype=float)
     if not fresh:
         course = np.full_like(course, np.nan)
-    seen = np.isfinite(state.course_prev) & np.isfinite(course)
+    if k == 0:  # sooner than half a period after the last: nothing to step, nothing to score
+        return replace(state, carry_s=carry, course_prev=np.full_like(course, np.nan))
+    u = np.asarray(omega_held, dtype=float)[:, None]  # (N, 1) the command held over the tick
+    for _ in range(min(k, MAX_GAP_PERIODS)):
+        state = _step(state, u, cfg)
+    seen = np.isfinite(state.course_prev) & np.isfinite(course) & on_time
+    stepped = replace(state, course_prev=course, carry_s=carry)
     if not seen.any():  # nothing to score: the models stepped, the evidence stands
-        return IdentState(
-            rate, past, head, span, state.cost, course, state.lag_s, state.dead_s, state.evidence, state.buffers
-        )
+        return stepped
     meas = np.where(seen, np.nan_to_num(course) - np.where(seen, state.course_prev, 0.0), 0.0)
     meas = (meas + math.pi) % (2.0 * math.pi) - math.pi  # the course change, wrapped to [-pi, pi)
-    lo = np.min([lo_hi[0] for lo_hi in span], axis=0)  # the candidates' spread, from the ring's per-slot extremes
-    hi = np.max([lo_hi[1] for lo_hi in span], axis=0)
+    if elapsed_s is not None:  # the change over the tick, read over the period the models span
+        meas *= cfg.dt_s / elapsed_s
+    lo = np.min([lo_hi[0] for lo_hi in state.span], axis=0)  # the candidates' spread, from the ring's per-slot extremes
+    hi = np.max([lo_hi[1] for lo_hi in state.span], axis=0)
     excited = seen & (hi - lo > cfg.excitation_rad)
     if not excited.any():
-        return IdentState(
-            rate, past, head, span, state.cost, course, state.lag_s, state.dead_s, state.evidence, state.buffers
-        )
-    order = _order(head)  # each dead time's prediction is its lag's from d periods ago
+        return stepped
     evidence = state.evidence + excited
-    cost, lag, dead = _score(state, past, order, meas, excited, cfg)
+    cost, lag, dead = _score(state, [state.past[j] for j in _order(state.head)], meas, excited, cfg)
     lag = np.where(evidence < cfg.min_evidence, cfg.prior_lag_s, lag)
     dead = np.where(evidence < cfg.min_evidence, cfg.prior_dead_s, dead)
-    return IdentState(rate, past, head, span, cost, course, lag, dead, evidence, state.buffers)
+    return replace(stepped, cost=cost, lag_s=lag, dead_s=dead, evidence=evidence)
 
 
 BLOCK_ROWS = 1024  # UAVs scored at a time: a block's bank (0.9 MB) and its temporaries stay in cache
@@ -245,13 +265,14 @@ BLOCK_ROWS = 1024  # UAVs scored at a time: a block's bank (0.9 MB) and its temp
 
 def _score(
     state: IdentState,
-    past: tuple[np.ndarray, ...],
-    order: tuple[int, ...],
+    changes: list[np.ndarray],
     meas: np.ndarray,
     excited: np.ndarray,
     cfg: IdentConfig,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The forgotten cost after this period's errors, and each UAV's least penalised (lag, dead time).
+    """The forgotten cost after this tick's errors, and each UAV's least penalised (lag, dead time).
+
+    ``changes``: per dead time (N, T) each candidate's course change over the period.
 
     Block by block of ``BLOCK_ROWS`` UAVs: at 10,000 UAVs the bank is 8 MB, and each pass of
     numpy over all of it (the forgetting, the errors, the penalty, the argmin) went to memory;
@@ -267,7 +288,7 @@ def _score(
     for a in range(0, n, BLOCK_ROWS):
         b = min(n, a + BLOCK_ROWS)
         rows = slice(a, b)
-        err2 = np.stack([past[k][rows] for k in order], axis=1, dtype=COST_DTYPE)  # (m, D, T) by dead time
+        err2 = np.stack([c[rows] for c in changes], axis=1, dtype=COST_DTYPE)  # (m, D, T) by dead time
         np.subtract(meas[rows, None, None], err2, out=err2)  # a period's change is far below pi
         err2 *= err2
         if not every:
@@ -314,4 +335,6 @@ def restart(state: IdentState) -> IdentState:
         state.lag_s,
         state.dead_s,
         state.evidence,
+        state.buffers,
+        state.carry_s,
     )

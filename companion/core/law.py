@@ -68,6 +68,7 @@ from companion.core.kinematics import propagate
 from companion.core.xp import namespace, wrap_pi
 
 NEG_INF = float("-inf")
+TICK_SMOOTH_S = 0.5  # the loop's period is averaged over this long: a scheduler's jitter is not a rate
 
 
 def knob(default: Any, doc: str, low: float | None = 0.0, strict: bool = False) -> Any:
@@ -164,6 +165,7 @@ class LawState:
     lock_deadline_s: Any = NEG_INF
     omega_act: Any = 0.0  # modelled yaw rate of the vehicle at the last tick
     omega_cmd: Any = 0.0  # command sent at the last tick
+    tick_s: Any = float("nan")  # the loop's period as it ticks, smoothed over TICK_SMOOTH_S (NaN: no tick yet)
     est_x: Any = float("nan")  # pose filter estimate (NaN: not started)
     est_y: Any = float("nan")
     est_th: Any = float("nan")
@@ -193,6 +195,7 @@ class LawState:
             lock_deadline_s=np.full(n, NEG_INF),
             omega_act=np.zeros(n),
             omega_cmd=np.zeros(n),
+            tick_s=np.full(n, np.nan),
             est_x=np.full(n, np.nan),
             est_y=np.full(n, np.nan),
             est_th=np.full(n, np.nan),
@@ -279,6 +282,7 @@ def robust_step(obs: Obs, neighbour_max: Any, state: LawState, cfg: LawConfig) -
         lock_deadline_s=com["lock_deadline"],
         omega_act=pred["w_a"],
         omega_cmd=omega,
+        tick_s=pred["tick"],
         est_x=pred["ex"],
         est_y=pred["ey"],
         est_th=pred["eth"],
@@ -299,12 +303,22 @@ def _predict(obs: Obs, state: LawState, cfg: LawConfig, lag: Any, xp: Any) -> di
     """
     v = obs.speed_m_s
     # The loop as it runs, not as configured: an overloaded computer ticks late, the last
-    # command was held that long, and this one will be held about as long (never less than
-    # the configured period). Believing 50 Hz while ticking at 20 Hz, the filter lagged the
-    # vehicle and the gain cap allowed 2.5 times its bound: the team spread 1.5 s (ring10).
+    # command was held that long (the filter steps over it), and this one will be held about
+    # as long as the loop's period (never less than the configured one). Believing 50 Hz
+    # while ticking at 20 Hz, the filter lagged the vehicle and the gain cap allowed 2.5 times
+    # its bound: the team spread 1.5 s (ring10). The period is the smoothed one: the horizon
+    # moves the own epoch, and taken from each jittering tick (50-100 ms) it moved it up and
+    # down tick by tick; the sticky max kept every rise (sim1_group4 at 20 Hz + 50 ms jitter:
+    # 42 small raises, the team 0.5 s early on the edge of D, a loop, spread 1.19 s; smoothed:
+    # 12 raises, spread 0.035 s).
     elapsed = cfg.dt_s if obs.period_s is None else obs.period_s
     dt_model = elapsed if elapsed > 0.0 else 1e-3
-    hold = xp.maximum(cfg.dt_s, elapsed)
+    tick = xp.where(
+        state.tick_s == state.tick_s,
+        state.tick_s + (elapsed - state.tick_s) * min(1.0, dt_model / TICK_SMOOTH_S),
+        elapsed,
+    )
+    hold = xp.maximum(cfg.dt_s, tick)
     ex, ey, eth, w_a = propagate(
         state.est_x, state.est_y, state.est_th, v * dt_model, state.omega_cmd, state.omega_act, dt_model, lag
     )
@@ -327,6 +341,7 @@ def _predict(obs: Obs, state: LawState, cfg: LawConfig, lag: Any, xp: Any) -> di
         "w_a": w_a,
         "horizon": horizon,
         "hold": hold,
+        "tick": tick,
         "x": x_p,
         "y": y_p,
         "theta": theta_p,

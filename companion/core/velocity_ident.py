@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.core.ident import last_axis_extremes, refine_on_grid
+from companion.core.ident import ON_TIME_TOL, last_axis_extremes, refine_on_grid
 
 TAUS_S = (0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5, 0.6, 0.7, 0.8, 1.0, 1.2)
 
@@ -72,18 +72,22 @@ def update(
     setpoint_m_s: np.ndarray,
     cfg: VelocityIdentConfig,
     fresh: bool = True,
-    periods: int = 1,
+    elapsed_s: float | None = None,
 ) -> VelocityIdentState:
     """One period: the velocity measured now (N, 2) and the setpoint sent now, to hold until the next tick.
 
     ``fresh`` False (the sample an earlier tick already had): the candidates step with the
-    setpoint, nothing is scored and nobody is pulled. ``periods`` > 1 (a late tick): the
-    previous setpoint was held that many periods; the candidates step through all of them
-    (a first-order lag of a held input: the decay to that power) and nothing is scored.
+    setpoint, nothing is scored and nobody is pulled. ``elapsed_s`` (None: one period): the
+    time the previous setpoint was held, as the loop really ticked; a first-order lag of a held
+    input is stepped exactly over it (the decay over the span). Every fresh sample pulls the
+    candidates, but only a tick within ``ident.ON_TIME_TOL`` of one period is scored (the body
+    setpoint turns with the nose over the tick: the world setpoint it is read as drifts off it
+    on longer ones). A loop that never ticks within it (below ~16 Hz for 50 Hz) keeps the prior:
+    no lead unless ``[vehicle] velocity_lag_s`` says otherwise (SITL, six companions on one core
+    at 14.6 Hz; at 21 Hz it read 0.17-0.19 s for the fakes' 0.2 s).
     """
-    dt = cfg.dt_s * max(1, periods)
-    if periods > 1:
-        fresh = False
+    dt = cfg.dt_s if elapsed_s is None else max(0.0, elapsed_s)
+    on_time = elapsed_s is None or abs(elapsed_s - cfg.dt_s) <= ON_TIME_TOL * cfg.dt_s
     v = np.asarray(v_m_s, dtype=float).reshape(-1, 2)
     if not fresh:
         v = np.full_like(v, np.nan)
@@ -105,7 +109,7 @@ def update(
     e2 = np.einsum("nck,nck->nk", err, err)
     lo, hi = last_axis_extremes(pred)
     spread = np.hypot(*(hi - lo).T)
-    excited = started & measured & (spread > cfg.excitation_m_s)
+    excited = started & measured & on_time & (spread > cfg.excitation_m_s)
     lam = math.exp(-dt / cfg.memory_s)
     if excited.all():
         cost = state.cost * lam
@@ -116,7 +120,7 @@ def update(
     pull = 1.0 - math.exp(-dt / cfg.pull_s)
     err *= pull
     pred += err
-    if not excited.any():  # nothing learnt: the estimate stands (and costs nothing)
+    if not excited.any():  # nothing learnt: the estimate stands (the candidates were pulled)
         return VelocityIdentState(pred, state.cost, sp, state.lag_s, state.evidence)
     return VelocityIdentState(pred, cost, sp, _estimate(cost, evidence, cfg), evidence)
 

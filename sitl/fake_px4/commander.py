@@ -211,6 +211,7 @@ class Commander:
             await asyncio.sleep(max(0.0, next_t - time.monotonic()))
             now = self.now()
             self._update(now, now - last)
+            self._send_due(now)
             last = now
 
     def _update(self, now: float, dt: float) -> None:

@@ -99,7 +99,7 @@ class FakePX4(Link, ParamsCommands, Commander, Telemetry):
                 )
             except OSError:
                 self._gcs = None  # a ground-station port in use is not fatal
-        self._tasks = [asyncio.create_task(self._physics()), asyncio.create_task(self._telemetry())]
+        self._tasks = [asyncio.create_task(self._physics())]  # the vehicle, then its telemetry (Telemetry._send_due)
 
     async def stop(self) -> None:
         for t in self._tasks:

@@ -8,7 +8,6 @@ GLOBAL_POSITION_INT (not without GPS); AUTOPILOT_VERSION and HOME_POSITION on re
 
 from __future__ import annotations
 
-import asyncio
 import math
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -39,19 +38,20 @@ DEFAULT_RATES_HZ = {
 class Telemetry:
     """Message builders and the send loop (mixed into :class:`FakePX4`)."""
 
-    async def _telemetry(self) -> None:
-        while True:
-            await asyncio.sleep(0.004)
-            now = self.now()
-            for msg_id, rate in list(self.rates_hz.items()):
-                if rate <= 0:
+    def _send_due(self, now: float) -> None:
+        """Send every message that is due; called after each physics step (``physics_hz``, twice
+        per 50 Hz period), so one timer drives the vehicle and its telemetry: a separate 4 ms
+        polling loop was most of the fake's CPU (8.7 % of a core each, with ten fakes on two
+        cores beside their companions)."""
+        for msg_id, rate in self.rates_hz.items():
+            if rate <= 0:
+                continue
+            due = self.next_send.get(msg_id, now)
+            if now >= due - 1e-3:  # the physics clock's jitter: a message due within 1 ms goes now
+                self.next_send[msg_id] = max(due + 1.0 / rate, now)
+                if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT and not self.faults.heartbeats:
                     continue
-                due = self.next_send.get(msg_id, now)
-                if now >= due:
-                    self.next_send[msg_id] = max(due + 1.0 / rate, now)
-                    if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT and not self.faults.heartbeats:
-                        continue
-                    self._send_now(msg_id)
+                self._send_now(msg_id)
 
     def _builders(self) -> dict:
         return {
@@ -67,7 +67,10 @@ class Telemetry:
         }
 
     def _send_now(self, msg_id: int) -> None:
-        build = self._builders().get(msg_id)
+        builders = self.__dict__.get("_builder_table")
+        if builders is None:
+            builders = self._builder_table = self._builders()
+        build = builders.get(msg_id)
         if build is None:
             return
         msg = build()
