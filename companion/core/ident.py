@@ -172,6 +172,12 @@ MAX_GAP_PERIODS = 25  # a late tick steps the models through at most this many p
 ON_TIME_TOL = 0.25  # a tick this far (fraction of the period) off one period is not scored
 
 
+def on_period(elapsed_s: float | None, dt_s: float) -> bool:
+    """Whether a tick ``elapsed_s`` after the last came within ``ON_TIME_TOL`` of one period
+    ``dt_s`` (None: the first tick, one period): the only ticks both identifiers score."""
+    return elapsed_s is None or abs(elapsed_s - dt_s) <= ON_TIME_TOL * dt_s
+
+
 def tick_periods(elapsed_s: float | None, carry_s: float, dt_s: float) -> tuple[int, float, bool]:
     """The whole periods a tick spans, the time model time then trails the clock by, and whether
     the tick is scored.
@@ -190,7 +196,7 @@ def tick_periods(elapsed_s: float | None, carry_s: float, dt_s: float) -> tuple[
         return 1, carry_s, True
     total = carry_s + elapsed_s
     k = max(0, round(total / dt_s))
-    return k, total - k * dt_s, k == 1 and abs(elapsed_s - dt_s) <= ON_TIME_TOL * dt_s
+    return k, total - k * dt_s, k == 1 and on_period(elapsed_s, dt_s)
 
 
 def _step(state: IdentState, u: np.ndarray, cfg: IdentConfig) -> IdentState:

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from companion.core.ident import ON_TIME_TOL, last_axis_extremes, refine_on_grid
+from companion.core.ident import last_axis_extremes, on_period, refine_on_grid
 
 TAUS_S = (0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5, 0.6, 0.7, 0.8, 1.0, 1.2)
 
@@ -80,14 +80,14 @@ def update(
     setpoint, nothing is scored and nobody is pulled. ``elapsed_s`` (None: one period): the
     time the previous setpoint was held, as the loop really ticked; a first-order lag of a held
     input is stepped exactly over it (the decay over the span). Every fresh sample pulls the
-    candidates, but only a tick within ``ident.ON_TIME_TOL`` of one period is scored (the body
-    setpoint turns with the nose over the tick: the world setpoint it is read as drifts off it
-    on longer ones). A loop that never ticks within it (below ~16 Hz for 50 Hz) keeps the prior:
+    candidates, but only a tick of about one period is scored (``ident.on_period``): the body
+    setpoint turns with the nose over the tick, and the world setpoint it is read as drifts off
+    it on longer ones. A loop that never ticks within it (below ~16 Hz for 50 Hz) keeps the prior:
     no lead unless ``[vehicle] velocity_lag_s`` says otherwise (SITL, six companions on one core
     at 14.6 Hz; at 21 Hz it read 0.17-0.19 s for the fakes' 0.2 s).
     """
     dt = cfg.dt_s if elapsed_s is None else max(0.0, elapsed_s)
-    on_time = elapsed_s is None or abs(elapsed_s - cfg.dt_s) <= ON_TIME_TOL * cfg.dt_s
+    on_time = on_period(elapsed_s, cfg.dt_s)
     v = np.asarray(v_m_s, dtype=float).reshape(-1, 2)
     if not fresh:
         v = np.full_like(v, np.nan)

@@ -186,7 +186,7 @@ class ParamsCommands:
             self.next_send.pop(msg_id, None)
             return ok
         if command == M.MAV_CMD_REQUEST_MESSAGE:
-            return ok if int(p[0]) in self._builders() else M.MAV_RESULT_DENIED
+            return ok if int(p[0]) in self._builders else M.MAV_RESULT_DENIED
         if command in (M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, M.MAV_CMD_REQUEST_PROTOCOL_VERSION):
             return ok
         return M.MAV_RESULT_UNSUPPORTED
