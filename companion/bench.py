@@ -100,9 +100,9 @@ def bench_ident() -> None:
 def bench_sim(quick: bool) -> None:
     run = harness("kinematic").run
 
-    sizes = (50, 200) if quick else (50, 1000, 10_000)
+    sizes, rates = ((50, 200), (50.0,)) if quick else ((50, 1000, 10_000), (50.0, 0.0))
     for n in sizes:
-        for rate in (50.0, 0.0):
+        for rate in rates:
             # Sim 2's density at every size (50 UAVs in a 10 m disc): 10,000 UAVs in a 10 m disc
             # would overlap a hundred neighbours each, which no team flies.
             gen = Generator(n=n, radius_m=10.0 * math.sqrt(n / 50))

@@ -287,6 +287,6 @@ def build_parser(handlers: dict[str, Callable], fault_names: list[str] | None = 
         ["companion bench --quick"],
         "0",
     )
-    b.add_argument("--quick", action="store_true", help="smaller sizes, for a smoke run")
+    b.add_argument("--quick", action="store_true", help="smaller sizes and the law at 50 Hz only, for a smoke run")
     b.set_defaults(func=handlers["bench"])
     return p

@@ -200,6 +200,7 @@ class Avoidance:
 class Flight:
     """The per-UAV program (``companion fly``): lifecycle, failsafes, setpoint shaping."""
 
+    connect_timeout_s: float = doc(10.0, "no autopilot heartbeat this long after start: exit 1", low=0.0, strict=True)
     pose_timeout_s: float = doc(0.3, "a pose older than this: hover in place, the team waits", low=0.0, strict=True)
     pose_lost_s: float = doc(1.5, "hovering without a pose this long: abort (Hold)", low=0.0, strict=True)
     link_timeout_s: float = doc(1.0, "no autopilot telemetry this long: abort, withdraw", low=0.0, strict=True)
@@ -244,14 +245,10 @@ class Box:
     y_max_m: float
     z_max_m: float
 
-    def contains(self, x_m: Any, y_m: Any, z_m: Any = 0.0) -> Any:
-        return (
-            (self.x_min_m <= x_m)
-            & (x_m <= self.x_max_m)
-            & (self.y_min_m <= y_m)
-            & (y_m <= self.y_max_m)
-            & (z_m <= self.z_max_m)
-        )
+    def contains(self, x_m: Any, y_m: Any, z_m: Any = None) -> Any:
+        """Whether each point is inside (``z_m`` None: the horizontal box only)."""
+        inside = (self.x_min_m <= x_m) & (x_m <= self.x_max_m) & (self.y_min_m <= y_m) & (y_m <= self.y_max_m)
+        return inside if z_m is None else inside & (z_m <= self.z_max_m)
 
 
 @dataclass(frozen=True)

@@ -229,11 +229,11 @@ class Node:
                 f"waiting for an autopilot heartbeat on {self.o.connect_url} (PX4 SITL instance N sends to"
                 " udp port 14540+N; a real PX4's companion link: --connect, e.g. serial:///dev/ttyAMA0:921600)"
             )
-            await self.ap.connect(self.o.connect_url)
+            await self.ap.connect(self.o.connect_url, self.o.cfg.flight.connect_timeout_s)
             if self.o.pose_source == "mocap":
                 from companion.io.mocap_source import MocapSource
 
-                fwd = self.ap.system if self.o.forward_mocap else None
+                fwd = self.ap if self.o.forward_mocap else None
                 self.mocap = MocapSource(
                     self.peers.session, self.o.cfg.mission.name, self.o.uav_id, fwd, creds=self.creds
                 )

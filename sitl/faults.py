@@ -14,6 +14,7 @@ and checks from the flight logs what must hold:
 from __future__ import annotations
 
 import json
+import re
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -40,7 +41,7 @@ class Fault:
     killed: tuple[int, ...] = ()  # UAV ids whose companion is killed (their log ends abruptly)
     leaves: dict[int, str] = field(default_factory=dict)  # UAV id -> text its log must show
     parts: tuple[tuple[int, ...], ...] | None = None  # groups that arrive together (None: the rest)
-    must_log: dict[int, tuple[str, ...]] = field(default_factory=dict)  # UAV id -> texts in its log
+    must_log: dict[int, tuple[str | re.Pattern, ...]] = field(default_factory=dict)  # UAV id -> texts, patterns
     spread_s: float = 0.15
     max_ratio: float | None = None  # t* / lower bound at most this (the team was not made to wait)
     min_rejected: tuple[str, ...] = ()  # these rejection reasons must have been counted
@@ -240,7 +241,9 @@ def catalogue(cfg: MissionConfig) -> dict[str, Fault]:
             "UAV 3's clock runs 0.2 s ahead: it refuses to start, its neighbours name it, the others fly",
             Plan(fly_args={2: ("--fault-clock-offset", "0.2")}, may_leave=frozenset({2})),
             leaves={3: "clock offset beyond"},
-            must_log={2: ("clock of UAV 3: -0.2",), 4: ("clock of UAV 3: -0.2",)},
+            # The neighbours name it, its clock ahead (ours minus theirs < 0) by about 0.2 s: by
+            # two-way ages exactly, by one-way ones less the latency (-0.19 s under load).
+            must_log={i: (re.compile(r"clock of UAV 3: -0\.[12]\d\d s"),) for i in (2, 4)},
         ),
         Fault(
             "mavlink_garbage",
@@ -304,7 +307,10 @@ def evaluate(fault: Fault, cfg: MissionConfig, out: Path, summary: dict | None, 
         checks.append((f"UAV {i} left: '{why}'", arrived[i] is None and any(why in e for e in texts[i])))
     for i, needles in fault.must_log.items():
         for n in needles:
-            checks.append((f"UAV {i} log: '{n}'", any(n in e for e in texts[i])))
+            if isinstance(n, re.Pattern):
+                checks.append((f"UAV {i} log: /{n.pattern}/", any(n.search(e) for e in texts[i])))
+            else:
+                checks.append((f"UAV {i} log: '{n}'", any(n in e for e in texts[i])))
     gone = set(fault.killed) | set(fault.leaves)
     parts = fault.parts or (tuple(i for i in logs if i not in gone),)
     part_rows = []

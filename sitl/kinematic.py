@@ -83,7 +83,7 @@ class _Network:
     def deliver(self, step_i: int, now_s: float) -> None:
         s = step_i % self.slots
         fresh = self.buf_stamp[s] > self.stamp
-        if fresh.any():
+        if np.count_nonzero(fresh):  # (ndarray.any costs 3x on a few links; this runs every step)
             self.val[fresh] = self.buf_val[s, fresh]
             self.stamp[fresh] = self.buf_stamp[s, fresh]
             self.received[fresh] = now_s
@@ -243,21 +243,22 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
         # The plant flies the held setpoint; stopped UAVs hover.
         plant.step(dt, fwd_held, left_held, w_cmd)
         x, y = plant.p1, plant.p2
-        robot_steps += int(active.sum())
+        robot_steps += np.count_nonzero(active)
         t = now + dt
         if box is not None:
             out = active & ~box.contains(x, y)
-            for i in np.nonzero(out)[0]:
-                reason[i] = f"left the arena at ({x[i]:.2f}, {y[i]:.2f}) m, t = {t:.2f} s"
-            active &= ~out
-            if out.any():
+            if np.count_nonzero(out):
+                for i in np.nonzero(out)[0]:
+                    reason[i] = f"left the arena at ({x[i]:.2f}, {y[i]:.2f}) m, t = {t:.2f} s"
+                active &= ~out
                 fwd_held, left_held = _held(active, fwd, left)
         d2 = (x - xt) ** 2 + (y - yt) ** 2
-        now_in = (d2 <= radius2) & active
+        was_inside, inside = inside, d2 <= radius2
+        now_in = inside & active
         arrive = now_in & counts
-        fly_throughs += int((now_in & ~inside & ~counts).sum())
-        inside = d2 <= radius2
-        if arrive.any():
+        if np.count_nonzero(now_in):  # (most steps nobody is inside: the rest is skipped)
+            fly_throughs += int((now_in & ~was_inside & ~counts).sum())
+        if np.count_nonzero(arrive):
             if t_first is None:
                 t_first = t
                 d_first = np.sqrt(d2)
@@ -277,7 +278,7 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
             hist.T_s.append(path_length(r_true, phi_true, rho) / v_cmd)
             hist.r_m.append(r_true)
             hist.omega.append(plant.rate.copy())
-        if not active.any():
+        if not np.count_nonzero(active):
             break
     t_end = (k + 1) * dt
     for i in range(n):

@@ -136,7 +136,7 @@ class Plant:
         """Turn the nose through one step; returns the turn [rad]."""
         p = self.p
         # Yaw: clipped to the rate limit, first-order rate response, heading exact for the lag.
-        r_c = np.clip(rate_sp, -p.yaw_rate_max_rad_s, p.yaw_rate_max_rad_s)
+        r_c = np.minimum(np.maximum(rate_sp, -p.yaw_rate_max_rad_s), p.yaw_rate_max_rad_s)  # (np.clip: 4x the cost)
         if p.yaw_rate_lag_s > 0:
             a = math.exp(-dt_s / p.yaw_rate_lag_s)
             turn = r_c * dt_s + (self.rate - r_c) * p.yaw_rate_lag_s * (1.0 - a)
@@ -153,10 +153,13 @@ class Plant:
         if p.model == "first_order":
             if p.velocity_lag_s > 0:
                 a = math.exp(-dt_s / p.velocity_lag_s)
-                n1 = vsp1 + (self.v1 - vsp1) * a + d1 * dt_s
-                n2 = vsp2 + (self.v2 - vsp2) * a + d2 * dt_s
+                n1 = vsp1 + (self.v1 - vsp1) * a
+                n2 = vsp2 + (self.v2 - vsp2) * a
             else:
-                n1, n2 = vsp1 + d1 * dt_s, vsp2 + d2 * dt_s
+                n1, n2 = vsp1 + 0.0, vsp2 + 0.0
+            if d1 is not None:
+                n1 += d1 * dt_s
+                n2 += d2 * dt_s
         else:
             e1, e2 = vsp1 - self.v1, vsp2 - self.v2
             self.i1 = self.i1 + e1 * dt_s
@@ -182,8 +185,8 @@ class Plant:
             a = math.exp(-dt_s / p.tilt_lag_s) if p.tilt_lag_s > 0 else 0.0
             self.a1 = self.c1 + (self.a1 - self.c1) * a
             self.a2 = self.c2 + (self.a2 - self.c2) * a
-            n1 = self.v1 + (self.a1 + d1) * dt_s
-            n2 = self.v2 + (self.a2 + d2) * dt_s
+            n1 = self.v1 + (self.a1 if d1 is None else self.a1 + d1) * dt_s
+            n2 = self.v2 + (self.a2 if d2 is None else self.a2 + d2) * dt_s
         # Position: the trapezoid of the velocities (exact for a linear change over the step).
         self.p1 = self.p1 + 0.5 * (self.v1 + n1) * dt_s
         self.p2 = self.p2 + 0.5 * (self.v2 + n2) * dt_s
@@ -194,7 +197,8 @@ class Plant:
         for a in (self.v1, self.v2, self.rate, self.a1, self.a2, self.c1, self.c2, self.i1, self.i2):
             a[...] = 0.0
 
-    def _disturbance(self, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+    def _disturbance(self, dt_s: float) -> tuple[np.ndarray, np.ndarray] | tuple[None, None]:
+        """The wind's and gusts' acceleration this step [m/s^2] (None, None: calm air)."""
         p = self.p
         if p.gust_m_s > 0:
             a = math.exp(-dt_s / p.gust_tau_s)
@@ -202,7 +206,7 @@ class Plant:
             self.g1 = self.g1 * a + s * self.rng.standard_normal(self.g1.shape)
             self.g2 = self.g2 * a + s * self.rng.standard_normal(self.g2.shape)
         if p.wind_1_m_s == 0 and p.wind_2_m_s == 0 and p.gust_m_s == 0:
-            return 0.0, 0.0  # type: ignore[return-value]
+            return None, None
         w1, w2 = p.wind_1_m_s + self.g1, p.wind_2_m_s + self.g2
         return p.drag_1_s * (w1 - self.v1), p.drag_1_s * (w2 - self.v2)
 

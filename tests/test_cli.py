@@ -72,10 +72,11 @@ def test_fly_without_an_autopilot_says_what_it_waits_for() -> None:
     p = companion(
         "fly", "--config", str(CONFIGS / "table1_set1.toml"), "--uav", "1", "--connect", "udpin://0.0.0.0:14598",
         "--no-multicast", "--zenoh-listen", "tcp/127.0.0.1:17698", "--set", 'comms.auth="none"',
+        "--set", "flight.connect_timeout_s=2",
     )  # fmt: skip
     assert p.returncode == 1, p.stderr
     waiting = p.stderr.index("waiting for an autopilot heartbeat on udpin://0.0.0.0:14598")
-    assert p.stderr.index("no autopilot heartbeat on udpin://0.0.0.0:14598 within 10 s: is PX4") > waiting
+    assert p.stderr.index("no autopilot heartbeat on udpin://0.0.0.0:14598 within 2 s: is PX4") > waiting
     assert "\x1b[" not in p.stdout + p.stderr  # MAVSDK's console colours stay out of log files
     line = next(ln for ln in p.stderr.splitlines() if "waiting for an autopilot" in ln)
     assert " INFO " in line  # a normal step is INFO; the unsigned-messages warning before it is WARNING
@@ -117,8 +118,10 @@ def test_every_command_explains_itself_with_examples_and_exit_status() -> None:
 
 def test_a_mission_is_given_positionally_or_as_config_everywhere(tmp_path: Path) -> None:
     m = str(CONFIGS / "table1_set2.toml")
-    a, b = companion("sim", m, "--json"), companion("sim", "--config", m, "--json")
-    assert a.returncode == b.returncode == 0 and json.loads(a.stdout)["mission"] == json.loads(b.stdout)["mission"]
+    short = ["--set", "sim.t_max_s=0.5", "--json"]  # (the same mission either way: no need to fly it through)
+    a, b = companion("sim", m, *short), companion("sim", "--config", m, *short)
+    assert a.returncode == b.returncode == 1, a.stderr + b.stderr  # not arrived by then: not ok
+    assert json.loads(a.stdout)["mission"] == json.loads(b.stdout)["mission"] == "table1_set2"
     assert companion("keys", "--config", m, "--out", str(tmp_path / "k")).returncode == 0
     p = companion("fly", "--uav", "1")
     assert p.returncode == 2 and "which mission" in p.stderr

@@ -57,8 +57,10 @@ COST_DTYPE = np.float32
 """The bank's cost (and its scoring temporaries) in single precision: the scoring is a few passes
 over N x 105 numbers, at 10,000 UAVs the simulator's largest cost, and half the bytes are ~10 %
 of a simulated second. A cost is a forgotten sum of some 400 squared course errors; candidates
-that matter differ in it by 1e-3 or more relative, far above float32's 6e-8 (the errors
-themselves are formed in double precision from double-precision predictions)."""
+that matter differ in it by 1e-3 or more relative, far above float32's 6e-8. The models run in
+double precision; their predicted changes (at most wbar x dt, 0.04 rad) and the measured change
+are rounded to single precision only to be compared: 4e-9 rad, against the 2e-4 rad by which
+candidates must disagree to teach anything (``excitation_rad``)."""
 
 LARGE_BANK = 256  # from this many UAVs the bank reuses its memory and reduces short axes column by column
 
@@ -94,7 +96,7 @@ class IdentState:
     """
 
     rate: np.ndarray  # (N, T) each lag's modelled course rate, no dead time [rad/s]
-    past: tuple[np.ndarray, ...]  # ring of D slots (N, T): the last D periods' predicted course changes [rad]
+    past: tuple[np.ndarray, ...]  # ring of D slots (N, T): the last D periods' predicted course changes [rad] (float32)
     head: int  # the ring slot of the newest period
     span: tuple[tuple[np.ndarray, np.ndarray], ...]  # per slot (N,) the least and greatest change over the lags
     cost: np.ndarray  # (N, D, T) forgotten sum of squared course errors per (dead time, lag) [rad^2], COST_DTYPE
@@ -110,7 +112,7 @@ class IdentState:
         t, d = len(TAUS_S), len(DEAD_TICKS)
         return IdentState(
             rate=np.zeros((n, t)),
-            past=tuple(np.zeros((n, t)) for _ in range(d)),
+            past=tuple(np.zeros((n, t), dtype=COST_DTYPE) for _ in range(d)),
             head=0,
             span=tuple((np.zeros(n), np.zeros(n)) for _ in range(d)),
             cost=np.zeros((n, d, t), dtype=COST_DTYPE),
@@ -210,8 +212,9 @@ def _step(state: IdentState, u: np.ndarray, cfg: IdentConfig) -> IdentState:
     rate *= a
     rate += u
     head = (state.head + 1) % len(DEAD_TICKS)
-    past = (*state.past[:head], step, *state.past[head + 1 :])  # the oldest slot gives way (no copy)
     span = (*state.span[:head], last_axis_extremes(step), *state.span[head + 1 :])
+    step = step.astype(COST_DTYPE)  # (what the scoring reads: rounded once here, not once per dead time per tick)
+    past = (*state.past[:head], step, *state.past[head + 1 :])  # the oldest slot gives way (no copy)
     return replace(state, rate=rate, past=past, head=head, span=span)
 
 
@@ -289,13 +292,15 @@ def _score(
     every = bool(excited.all())
     forget = lam if every else np.where(excited, lam, 1.0).astype(COST_DTYPE)[:, None, None]
     cost = state.buffers.swap(state.cost) if n >= LARGE_BANK else np.empty_like(state.cost)
-    penalty = cfg.prior_weight * _penalty(cfg)[None]
+    penalty = (cfg.prior_weight * _penalty(cfg)[None]).astype(COST_DTYPE)  # (mixed precision is numpy's slow path)
     lag, dead = np.empty(n), np.empty(n)
     for a in range(0, n, BLOCK_ROWS):
         b = min(n, a + BLOCK_ROWS)
         rows = slice(a, b)
-        err2 = np.stack([c[rows] for c in changes], axis=1, dtype=COST_DTYPE)  # (m, D, T) by dead time
-        np.subtract(meas[rows, None, None], err2, out=err2)  # a period's change is far below pi
+        err2 = np.empty((b - a, len(changes), changes[0].shape[1]), dtype=COST_DTYPE)  # (m, D, T) by dead time
+        m_rows = meas[rows, None].astype(COST_DTYPE)
+        for d, c in enumerate(changes):  # (a period's change is far below pi: no wrap)
+            np.subtract(m_rows, c[rows], out=err2[:, d, :])
         err2 *= err2
         if not every:
             err2 *= excited[rows, None, None]
@@ -316,7 +321,7 @@ def refine_on_grid(grid: np.ndarray, cost: np.ndarray, best: np.ndarray) -> np.n
     """(N,) the minimum of each row of ``cost`` (N, K) on the uneven ``grid`` (K,), refined by the
     parabola through the best point ``best`` (N,) and its neighbours (clipped to them; the grid
     point itself at an edge or where the parabola opens downwards)."""
-    lo, hi = np.clip(best - 1, 0, len(grid) - 1), np.clip(best + 1, 0, len(grid) - 1)
+    lo, hi = np.maximum(best - 1, 0), np.minimum(best + 1, len(grid) - 1)
     rows = np.arange(cost.shape[0])
     y0, y1, y2 = cost[rows, lo], cost[rows, best], cost[rows, hi]
     x0, x1, x2 = grid[lo], grid[best], grid[hi]
@@ -326,7 +331,7 @@ def refine_on_grid(grid: np.ndarray, cost: np.ndarray, best: np.ndarray) -> np.n
     pa = (x2 * (y1 - y0) + x1 * (y0 - y2) + x0 * (y2 - y1)) / den
     pb = (x2 * x2 * (y0 - y1) + x1 * x1 * (y2 - y0) + x0 * x0 * (y1 - y2)) / den
     vertex = np.where(inner & (pa > 0), -pb / (2.0 * np.where(pa > 0, pa, 1.0)), x1)
-    return np.clip(vertex, x0, x2)
+    return np.minimum(np.maximum(vertex, x0), x2)
 
 
 def restart(state: IdentState) -> IdentState:

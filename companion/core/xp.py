@@ -26,6 +26,12 @@ def _clip(x: float, lo: float, hi: float) -> float:
     return lo if x < lo else hi if x > hi else x
 
 
+def _array_clip(x: Any, lo: Any, hi: Any) -> np.ndarray:
+    """``np.clip`` for ``lo <= hi``, the same numbers at a quarter of its call cost on small arrays
+    (numpy 2's clip dispatches through several Python layers: 8 us for two UAVs, 2 us this way)."""
+    return np.minimum(np.maximum(x, lo), hi)
+
+
 def _sign(x: float) -> float:
     return 1.0 if x > 0 else -1.0 if x < 0 else 0.0
 
@@ -83,7 +89,7 @@ array = SimpleNamespace(
     minimum=np.minimum,
     maximum=np.maximum,
     where=np.where,
-    clip=np.clip,
+    clip=_array_clip,
     sign=np.sign,
     mod=np.mod,
     isfinite=np.isfinite,

@@ -107,10 +107,11 @@ class Autopilot:
         self.flight_mode = Latest()
         self.armed = Latest()
         self.landed = Latest()
-        self._sync_plugins: list = []
+        self._raw = None  # the synchronous MAVSDK System behind ``system`` (connect)
+        self._sync_plugins: list = []  # kept alive as long as the connection
         self._hold_lock = threading.Lock()
 
-    async def connect(self, url: str, timeout_s: float = 10.0) -> None:
+    async def connect(self, url: str, timeout_s: float) -> None:
         route_mavsdk_log()
         self.mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.COMPANION_COMPUTER))
         await self.mavsdk.add_any_connection(url)
@@ -124,6 +125,7 @@ class Autopilot:
         # System the asyncio one wraps. MAVSDK v4's asyncio System takes it in its constructor
         # but has no public accessor: this is the one private access, kept here.
         raw = self.system._system
+        self._raw = raw
         self.telemetry = TelemetryAsync(self.system)
         self.action = ActionAsync(self.system)
         self.offboard = OffboardAsync(self.system)
@@ -137,6 +139,13 @@ class Autopilot:
         self._sync_offboard = Offboard(raw)
         self._sync_action = Action(raw)
         self._sync_plugins = [tel, self._sync_offboard, self._sync_action]
+
+    def sync_plugin(self, plugin_class):
+        """A synchronous MAVSDK plugin (e.g. ``mavsdk.plugins.mocap.Mocap``) on this autopilot's
+        System: the one private access stays in :meth:`connect`."""
+        plugin = plugin_class(self._raw)
+        self._sync_plugins.append(plugin)
+        return plugin
 
     def close(self) -> None:
         if self.mavsdk is not None:

@@ -32,7 +32,7 @@ class MocapSource:
         session,
         mission: str,
         uav_id: int,
-        forward_system=None,
+        forward_to=None,
         forward_hz: float = 40.0,
         creds: auth.Credentials = auth.NONE,
     ) -> None:
@@ -50,10 +50,10 @@ class MocapSource:
         self._fwd = None
         self._fwd_period = 1.0 / forward_hz if forward_hz > 0 else math.inf
         self._fwd_next = 0.0
-        if forward_system is not None:
+        if forward_to is not None:  # an io.autopilot.Autopilot: the poses go to its vision input too
             from mavsdk.plugins.mocap import Mocap
 
-            self._fwd = Mocap(forward_system._system)
+            self._fwd = forward_to.sync_plugin(Mocap)
             self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="mocap-forward")
         self.sub = None
         if session is not None:  # (None: samples are fed to _on_sample by hand, as in tests)
