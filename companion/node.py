@@ -111,9 +111,9 @@ async def _next_tick(next_tick_mono_s: float, period_s: float) -> float:
     identifiers periods of a twentieth of the one they model. The next tick is never less than
     half a period away.
     """
-    now = time.monotonic()
-    next_tick_mono_s = max(next_tick_mono_s + period_s, now + 0.5 * period_s)
-    await asyncio.sleep(next_tick_mono_s - now)
+    now_mono_s = time.monotonic()
+    next_tick_mono_s = max(next_tick_mono_s + period_s, now_mono_s + 0.5 * period_s)
+    await asyncio.sleep(next_tick_mono_s - now_mono_s)
     return next_tick_mono_s
 
 
@@ -321,8 +321,8 @@ class Node:
             # A companion restarted (crash, service restart) while its UAV flies must never take
             # it over again: the pilot or PX4's own failsafe has it.
             raise Abort("the vehicle is already armed: a (re)started companion never takes over", hold=False)
-        t_end = time.monotonic() + 20.0
-        while time.monotonic() < t_end:
+        end_mono_s = time.monotonic() + 20.0
+        while time.monotonic() < end_mono_s:
             h = await self.ap.telemetry.health()
             if h.is_armable and h.is_local_position_ok:
                 break
@@ -349,8 +349,8 @@ class Node:
         await self.ap.action.arm()
         self.goto(State.TAKEOFF, "armed")
         await self.ap.action.takeoff()
-        t_end = time.monotonic() + self.o.cfg.flight.takeoff_timeout_s
-        while time.monotonic() < t_end:
+        end_mono_s = time.monotonic() + self.o.cfg.flight.takeoff_timeout_s
+        while time.monotonic() < end_mono_s:
             p = self.ap.pose()
             if p is not None and self.flog:
                 self.flog.pose_row(clock.now_s(), self.state.value, self._mode_name(), p)
@@ -366,11 +366,11 @@ class Node:
         self.peers.ready[self.o.uav_id] = my_ready
         team = {u.id for u in cfg.uavs}
         period = 1.0 / cfg.control.rate_hz
-        t_end = time.monotonic() + cfg.flight.ready_timeout_s
+        end_mono_s = time.monotonic() + cfg.flight.ready_timeout_s
         start_epoch = None
         streamed_since = None
         tries = 0
-        next_try = 0.0
+        next_try_mono_s = 0.0
         ready_seen_mono_s = 0.0
         clock_checked = False
         while True:
@@ -391,7 +391,7 @@ class Node:
                 await self._hover_setpoint()
                 streamed_since = streamed_since or time.monotonic()
                 in_offboard = self.offboard_ack_mono_s is not None
-                if not in_offboard and time.monotonic() - streamed_since > 1.2 and time.monotonic() >= next_try:
+                if not in_offboard and time.monotonic() - streamed_since > 1.2 and time.monotonic() >= next_try_mono_s:
                     tries += 1
                     try:
                         await self.ap.start_offboard()
@@ -403,12 +403,12 @@ class Node:
                         self.event(f"offboard start refused ({exc}), try {tries}/{cfg.flight.offboard_retries}")
                         if tries >= cfg.flight.offboard_retries:
                             raise Abort("offboard refused by the autopilot") from None
-                        next_try = time.monotonic() + 0.5
+                        next_try_mono_s = time.monotonic() + 0.5
                 if clock.now_s() >= start_epoch:
                     if self.offboard_ack_mono_s is None:
                         raise Abort("not in offboard at the start epoch")
                     return start_epoch
-            if time.monotonic() > t_end:
+            if time.monotonic() > end_mono_s:
                 raise Abort("team not ready in time")
             await asyncio.sleep(period)
 
@@ -435,16 +435,16 @@ class Node:
         trim = 0.0  # the forward-speed trim (core/setpoint.speed_trim)
         period = 1.0 / cfg.control.rate_hz
         radius = cfg.mission.arrival_radius_m
-        next_tick = time.monotonic()
-        t_limit = time.monotonic() + cfg.flight.max_flight_s
-        last_tick = None
+        next_tick_mono_s = time.monotonic()
+        limit_mono_s = time.monotonic() + cfg.flight.max_flight_s
+        last_tick_mono_s = None
         held_since: float | None = None  # hovering in place while the pose is stale
         inside = False  # within the arrival radius at the last tick
         prev_xy: tuple[float, float] | None = None  # where the last tick's arrival test stood
         last_pose_mono_s = float("nan")  # receive time of the pose the last tick used
         while True:
             tick_mono_s = time.monotonic()
-            now = clock.now_s()
+            now_epoch_s = clock.now_s()
             if self.watchdog.fired:
                 raise Abort("watchdog fired: the control loop stalled, Hold was commanded")
             self._check_link()
@@ -459,21 +459,21 @@ class Node:
                     raise Abort(f"pose lost (age {age:.2f} s)")
                 if held_since == tick_mono_s:
                     self.event(f"pose stale (age {age:.2f} s): hovering in place, the team waits")
-                obs = self._obs(pose.x_m, pose.y_m, pose.theta_rad, now)
+                obs = self._obs(pose.x_m, pose.y_m, pose.theta_rad, now_epoch_s)
                 value, lstate = hold_value(obs, lstate, lcfg, float(istate.lag_s[0]) + period)
                 istate, omega_prev = ident.restart(istate), 0.0
                 vstate = velocity_ident.restart(vstate)
                 await self.ap.send_setpoint(0.0, 0.0, 0.0)
                 self.last_setpoint_mono_s = time.monotonic()
                 self.peers.publish(float(value), cfg.control.law, "fly")
-                next_tick = await _next_tick(next_tick, period)
+                next_tick_mono_s = await _next_tick(next_tick_mono_s, period)
                 continue
             if held_since is not None:
                 self.event(f"pose back after {tick_mono_s - held_since:.2f} s: resuming")
                 held_since = None
             if self.box is not None and not self.box.contains(pose.x_m, pose.y_m, pose.z_m):
                 raise Abort(f"left the arena at ({pose.x_m:.2f}, {pose.y_m:.2f}, {pose.z_m:.2f})")
-            if tick_mono_s > t_limit:
+            if tick_mono_s > limit_mono_s:
                 raise Abort("no arrival within flight.max_flight_s")
             # carry the pose to now along the measured velocity (age from above)
             x_now, y_now = pose.x_m + pose.vx_m_s * age, pose.y_m + pose.vy_m_s * age
@@ -482,24 +482,26 @@ class Node:
             last_pose_mono_s = pose.received_mono_s
             # The loop as it really ticks (an overloaded computer ticks late): the law, the
             # identifiers and the trim all take the time since the last tick.
-            elapsed_s = None if last_tick is None else tick_mono_s - last_tick
+            elapsed_s = None if last_tick_mono_s is None else tick_mono_s - last_tick_mono_s
             if cfg.control.identify:
                 # The course model holds at speed only: accelerating from hover, the course is the
                 # yaw, then the velocity's direction (one early fit read 0.83 s for a 0.2 s loop).
                 at_speed = math.hypot(pose.vx_m_s, pose.vy_m_s) >= 0.8 * u.speed_m_s
                 istate = ident.update(istate, [course], [omega_prev], icfg, fresh and at_speed, elapsed_s)
-            obs = self._obs(x_now, y_now, course, now, float(istate.lag_s[0]), float(istate.dead_s[0]))
+            obs = self._obs(x_now, y_now, course, now_epoch_s, float(istate.lag_s[0]), float(istate.dead_s[0]))
             obs.fresh = fresh
             obs.period_s = elapsed_s  # the loop as it runs (an overloaded computer ticks late)
             while self.peers.events:  # peer joins, leaves, withdrawals: into the log
                 self.event(self.peers.events.pop(0)[1])
-            nmax = self.peers.neighbour_max(now)
+            nmax = self.peers.neighbour_max(now_epoch_s)
             omega, value, lstate, counts = step(obs, nmax, lstate, lcfg)
             if self.ccfg is not None:
-                omega = self._avoid(float(omega), x_now, y_now, course, now, float(lstate.deadline_s) - now)
+                omega = self._avoid(
+                    float(omega), x_now, y_now, course, now_epoch_s, float(lstate.deadline_s) - now_epoch_s
+                )
                 lstate = replace(lstate, omega_cmd=omega)  # the law's model follows what was sent
             omega_prev = float(omega)
-            if now - start_epoch >= next_ident_log:
+            if now_epoch_s - start_epoch >= next_ident_log:
                 next_ident_log += 5.0
                 self.event(self._ident_text(istate, vstate))
             if lstate.receding_s > 0:
@@ -535,7 +537,7 @@ class Node:
             prev_xy = (x_now, y_now)
             if self.flog:
                 self.flog.row(
-                    now,
+                    now_epoch_s,
                     pose,
                     r,
                     value,
@@ -545,8 +547,8 @@ class Node:
                     down,
                     getattr(mode, "name", str(mode)),
                     self.state.value,
-                    self.peers.table.ages(now),
-                    tick_mono_s - last_tick if last_tick else 0.0,
+                    self.peers.table.ages(now_epoch_s),
+                    tick_mono_s - last_tick_mono_s if last_tick_mono_s else 0.0,
                     age,
                     sent_mono_s - pose.received_mono_s,
                     left,
@@ -554,18 +556,18 @@ class Node:
                     float(vstate.lag_s[0]),
                     float(istate.dead_s[0]),
                 )
-            last_tick = tick_mono_s
-            if self.o.stall_at_s is not None and now - start_epoch > self.o.stall_at_s:
+            last_tick_mono_s = tick_mono_s
+            if self.o.stall_at_s is not None and now_epoch_s - start_epoch > self.o.stall_at_s:
                 self.o.stall_at_s = None
                 self.event(f"fault injection: event loop stalls for {self.o.stall_for_s} s")
                 time.sleep(self.o.stall_for_s)  # deliberately blocking: the watchdog must act
             if r_now <= radius and counts:
-                self.goto(State.ARRIVED, f"within {r_now:.3f} m of the target at epoch {now:.3f}")
+                self.goto(State.ARRIVED, f"within {r_now:.3f} m of the target at epoch {now_epoch_s:.3f}")
                 return
             if r_now <= radius and not inside:  # early: the law flies through and comes back
                 self.event(f"fly-through: within {r_now:.3f} m but not due yet")
             inside = r_now <= radius
-            next_tick = await _next_tick(next_tick, period)
+            next_tick_mono_s = await _next_tick(next_tick_mono_s, period)
 
     def _avoid(
         self, omega: float, x_m: float, y_m: float, course_rad: float, now_s: float, to_deadline_s: float
@@ -676,9 +678,9 @@ class Node:
         if self.o.cfg.flight.land_on_arrival:
             await self.ap.action.land()
             self.event("after the arrival: Land commanded")
-            t_end = time.monotonic() + 30
+            end_mono_s = time.monotonic() + 30
             shown = self._mode_name()
-            while self.ap.is_armed() and time.monotonic() < t_end:
+            while self.ap.is_armed() and time.monotonic() < end_mono_s:
                 await asyncio.sleep(0.2)
                 if (p := self.ap.pose()) is not None and self.flog:
                     self.flog.pose_row(clock.now_s(), self.state.value, self._mode_name(), p)
