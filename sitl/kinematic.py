@@ -342,7 +342,7 @@ def _held(active: np.ndarray, fwd_m_s: np.ndarray, left_m_s: np.ndarray) -> tupl
     return np.where(active, fwd_m_s, 0.0), np.where(active, left_m_s, 0.0)
 
 
-FULL_PAIRS_N = 200  # up to this many UAVs the distance matrix is cheaper than sort and sweep
+FULL_PAIRS_N = 200  # up to this many UAVs the distance matrix is cheaper than close_pairs
 
 
 @dataclass
@@ -350,7 +350,7 @@ class Separation:
     """How close the UAVs came: the minimum over the flight and every pair whose disks touched.
 
     Checked at every simulation step, exactly, with a Verlet list: the pairs within
-    ``2 * safe_m`` are found (sort and sweep) only when some UAV has moved more than
+    ``2 * safe_m`` are found (``close_pairs``: strips and a sweep) only when some UAV has moved more than
     ``safe_m / 2`` since the last search; a pair left out was more than ``2 * safe_m`` apart
     then and, each having moved less than ``safe_m / 2``, is still more than ``safe_m`` apart.
     Between searches only the listed pairs are measured, in numpy. (Searching every step and
