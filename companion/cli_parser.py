@@ -133,7 +133,7 @@ def build_parser(handlers: dict[str, Callable], fault_names: list[str] | None = 
         "--fault-clock-offset", type=float, metavar="S", help="fault injection (SITL): this clock runs S seconds ahead"
     )
     f.set_defaults(func=handlers["fly"])
-    from companion.io.mocap_bridge import SYSTEMS
+    from companion.io.mocap_systems import SYSTEMS
 
     mo = _command(
         sub,

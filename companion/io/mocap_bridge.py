@@ -25,7 +25,6 @@ import threading
 import time
 from collections import Counter
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -33,33 +32,10 @@ from companion import auth, clock, protocol
 from companion.config import MissionConfig, frame_map, screen_config
 from companion.core.mocap_frame import FrameMap, to_system, to_world
 from companion.core.pose_screen import REASONS, PoseScreen, ScreenConfig
+from companion.io.mocap_systems import SYSTEMS, System
 
 #: one body of a frame: position (3,) in the system's frame [m], orientation (w, x, y, z).
 RawBody = tuple[Sequence[float], Sequence[float]]
-
-
-@dataclass(frozen=True)
-class System:
-    """A mocap system libmotioncapture speaks to, and what the bridge must know of it."""
-
-    name: str  # libmotioncapture's type name
-    note: str  # shown by --help: its usual axes and what to give
-    needs_host: bool = True  # connects to a server: --host
-    static: bool = False  # bodies never move by design (no frozen test)
-
-
-SYSTEMS: dict[str, System] = {
-    s.name: s
-    for s in (
-        System("vicon", "Vicon DataStream (Tracker, Nexus): Z-up"),
-        System("optitrack", "OptiTrack Motive over NatNet: Y-up unless Motive streams Z-up ([mocap] axes)"),
-        System("qualisys", "Qualisys Track Manager (RT protocol): Z-up"),
-        System("vrpn", "any VRPN server: axes as the server streams them"),
-        System("nokov", "NOKOV XINGYING: Z-up"),
-        System("motionanalysis", "Motion Analysis Cortex: axes as Cortex streams them"),
-        System("mock", "fixed bodies from --mock-body (dry runs, tests)", needs_host=False, static=True),
-    )
-}
 
 
 class PosePublisher:
