@@ -50,6 +50,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from companion.core import xp
 from companion.core.setpoint import body_to_world
 
 PLANT_MODELS = ("first_order", "px4")
@@ -136,7 +137,7 @@ class Plant:
         """Turn the nose through one step; returns the turn [rad]."""
         p = self.p
         # Yaw: clipped to the rate limit, first-order rate response, heading exact for the lag.
-        r_c = np.minimum(np.maximum(rate_sp, -p.yaw_rate_max_rad_s), p.yaw_rate_max_rad_s)  # (np.clip: 4x the cost)
+        r_c = xp.array.clip(rate_sp, -p.yaw_rate_max_rad_s, p.yaw_rate_max_rad_s)
         if p.yaw_rate_lag_s > 0:
             a = math.exp(-dt_s / p.yaw_rate_lag_s)
             turn = r_c * dt_s + (self.rate - r_c) * p.yaw_rate_lag_s * (1.0 - a)

@@ -61,6 +61,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from companion.core import xp
+
 OVERTAKE_COS = math.cos(math.radians(67.5))  # COLREG's overtaking sector: 22.5 deg abaft the beam
 TIE_TOL = 0.05  # |gradient| below this fraction of |q| v: no direction of its own, turn right
 CROSSING_SHARE = 1.0  # each of a crossing pair takes the whole constraint (see the module docstring)
@@ -152,7 +154,7 @@ def constraints(
     ux, uy = ovx_m_s - vx, ovy_m_s - vy
     u2 = np.maximum(ux * ux + uy * uy, 1e-12)
     tau = cfg.range_s if horizon_s is None else np.asarray(horizon_s, float)[:, None]
-    t_star = np.minimum(np.maximum(-(px * ux + py * uy) / u2, 0.0), tau)  # closest approach, within the horizon
+    t_star = xp.array.clip(-(px * ux + py * uy) / u2, 0.0, tau)  # closest approach, within the horizon
     mx, my = px + ux * t_star, py + uy * t_star
     h = mx * mx + my * my - safety_m * safety_m
     # dh/dt = 2 <m, u> + 2 t* <m, a_j - a_i>, a_i = omega_i v_i n_i

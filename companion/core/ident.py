@@ -36,6 +36,8 @@ from functools import lru_cache
 
 import numpy as np
 
+from companion.core import xp
+
 TAUS_S = (0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5, 0.6, 0.7, 0.8, 1.0, 1.2)
 DEAD_TICKS = (0, 1, 2, 3, 4, 5, 6)
 
@@ -321,7 +323,7 @@ def refine_on_grid(grid: np.ndarray, cost: np.ndarray, best: np.ndarray) -> np.n
     """(N,) the minimum of each row of ``cost`` (N, K) on the uneven ``grid`` (K,), refined by the
     parabola through the best point ``best`` (N,) and its neighbours (clipped to them; the grid
     point itself at an edge or where the parabola opens downwards)."""
-    lo, hi = np.maximum(best - 1, 0), np.minimum(best + 1, len(grid) - 1)
+    lo, hi = xp.array.clip(best - 1, 0, len(grid) - 1), xp.array.clip(best + 1, 0, len(grid) - 1)
     rows = np.arange(cost.shape[0])
     y0, y1, y2 = cost[rows, lo], cost[rows, best], cost[rows, hi]
     x0, x1, x2 = grid[lo], grid[best], grid[hi]
@@ -331,7 +333,7 @@ def refine_on_grid(grid: np.ndarray, cost: np.ndarray, best: np.ndarray) -> np.n
     pa = (x2 * (y1 - y0) + x1 * (y0 - y2) + x0 * (y2 - y1)) / den
     pb = (x2 * x2 * (y0 - y1) + x1 * x1 * (y2 - y0) + x0 * x0 * (y1 - y2)) / den
     vertex = np.where(inner & (pa > 0), -pb / (2.0 * np.where(pa > 0, pa, 1.0)), x1)
-    return np.minimum(np.maximum(vertex, x0), x2)
+    return xp.array.clip(vertex, x0, x2)
 
 
 def restart(state: IdentState) -> IdentState:

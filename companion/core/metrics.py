@@ -79,8 +79,8 @@ def close_pairs(x_m: np.ndarray, y_m: np.ndarray, within_m: float) -> tuple[np.n
     cut. Sorted by (strip, x), each UAV is compared with the next ones in its strip while they
     are within ``within_m`` in x; the second cut keeps only the pairs the first one had split,
     so none is found twice. O(N log N + the pairs so compared): 10,000 UAVs at Sim 2's density
-    in 2-4 ms (a sweep on x alone compared each with every UAV of a 2 m slice of the disc, some
-    90 of them: 17 ms), where the full distance matrix would take 800 MB.
+    in 8 ms (a sweep on x alone compared each with every UAV of a 2 m slice of the disc, some
+    90 of them: 31 ms), where the full distance matrix would take 800 MB.
     """
     x, y = np.asarray(x_m, float), np.asarray(y_m, float)
     strip_m = 2.0 * within_m
