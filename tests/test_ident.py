@@ -77,8 +77,8 @@ def test_a_large_bank_scores_as_a_small_one() -> None:
         big = ident.update(big, course, w, cfg)
         small = ident.update(small, course[:4], w[:4], cfg)
         assert np.array_equal(before.cost, kept)  # the last state is not overwritten by the next update
-    assert np.allclose(big.cost[:4], small.cost) and np.allclose(big.lag_s[:4], small.lag_s)
-    assert np.allclose(big.cost[-4:], ident.update(before, course, w, cfg).cost[-4:])
+    assert np.allclose(big.cost[..., :4], small.cost) and np.allclose(big.lag_s[:4], small.lag_s)
+    assert np.allclose(big.cost[..., -4:], ident.update(before, course, w, cfg).cost[..., -4:])
     assert abs(float(small.lag_s[0]) - 0.25) < 0.03
 
 

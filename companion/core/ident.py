@@ -64,7 +64,7 @@ double precision; their predicted changes (at most wbar x dt, 0.04 rad) and the 
 are rounded to single precision only to be compared: 4e-9 rad, against the 2e-4 rad by which
 candidates must disagree to teach anything (``excitation_rad``)."""
 
-LARGE_BANK = 256  # from this many UAVs the bank reuses its memory and reduces short axes column by column
+LARGE_BANK = 256  # from this many UAVs the bank reuses its memory from tick to tick
 
 
 @dataclass
@@ -94,14 +94,19 @@ class IdentState:
 
     A candidate with dead time d is the zero-dead-time candidate of the same lag delayed by d
     periods (both start at rest), so only the T zero-dead-time filters are stepped and their
-    last D predictions kept in a ring: the bank's cost is N x D x T, its arithmetic N x T.
+    last D predictions kept in a ring: the bank's cost is D x T x N, its arithmetic T x N.
+
+    The UAV axis is last (candidate-major): every pass of numpy runs along a contiguous row of
+    UAVs, and the extremes over the candidates are reductions across rows, which numpy does
+    elementwise. With the UAV axis first, each pass was 10,000 inner loops of 15 candidates
+    (the scoring's subtraction alone 2 ms a tick at 10,000 UAVs).
     """
 
-    rate: np.ndarray  # (N, T) each lag's modelled course rate, no dead time [rad/s]
-    past: tuple[np.ndarray, ...]  # ring of D slots (N, T): the last D periods' predicted course changes [rad] (float32)
+    rate: np.ndarray  # (T, N) each lag's modelled course rate, no dead time [rad/s]
+    past: tuple[np.ndarray, ...]  # ring of D slots (T, N): the last D periods' predicted course changes [rad] (float32)
     head: int  # the ring slot of the newest period
     span: tuple[tuple[np.ndarray, np.ndarray], ...]  # per slot (N,) the least and greatest change over the lags
-    cost: np.ndarray  # (N, D, T) forgotten sum of squared course errors per (dead time, lag) [rad^2], COST_DTYPE
+    cost: np.ndarray  # (D, T, N) forgotten sum of squared course errors per (dead time, lag) [rad^2], COST_DTYPE
     course_prev: np.ndarray  # (N,) last measured course [rad] (NaN: none yet)
     lag_s: np.ndarray  # (N,) current estimate of tau
     dead_s: np.ndarray  # (N,) current estimate of the dead time
@@ -113,11 +118,11 @@ class IdentState:
     def initial(n: int, cfg: IdentConfig) -> IdentState:
         t, d = len(TAUS_S), len(DEAD_TICKS)
         return IdentState(
-            rate=np.zeros((n, t)),
-            past=tuple(np.zeros((n, t), dtype=COST_DTYPE) for _ in range(d)),
+            rate=np.zeros((t, n)),
+            past=tuple(np.zeros((t, n), dtype=COST_DTYPE) for _ in range(d)),
             head=0,
             span=tuple((np.zeros(n), np.zeros(n)) for _ in range(d)),
-            cost=np.zeros((n, d, t), dtype=COST_DTYPE),
+            cost=np.zeros((d, t, n), dtype=COST_DTYPE),
             course_prev=np.full(n, np.nan),
             lag_s=np.full(n, cfg.prior_lag_s),
             dead_s=np.full(n, cfg.prior_dead_s),
@@ -131,45 +136,27 @@ assert DEAD_TICKS == tuple(range(len(DEAD_TICKS)))  # the command history is ind
 
 @lru_cache(maxsize=8)
 def _penalty(cfg: IdentConfig) -> np.ndarray:
-    """(D, T) prior penalty shape: squared log distance of the lag, dead time in lag units."""
+    """(D, T, 1) prior penalty shape: squared log distance of the lag, dead time in lag units."""
     eps = 0.05
     taus = TAUS[None, :]
     dead = np.asarray(DEAD_TICKS)[:, None] * cfg.dt_s
     lag_term = np.log((taus + eps) / (cfg.prior_lag_s + eps)) ** 2
     dead_term = np.log((dead + eps) / (cfg.prior_dead_s + eps)) ** 2
-    return lag_term + 0.5 * dead_term
+    return (lag_term + 0.5 * dead_term)[:, :, None]
 
 
 @lru_cache(maxsize=8)
 def _decay(dt_s: float) -> tuple[np.ndarray, np.ndarray]:
-    """(1, T) per-period decay of each lag (0 for tau = 0), and its integral over the period."""
+    """(T, 1) per-period decay of each lag (0 for tau = 0), and its integral over the period."""
     a = np.exp(-dt_s / np.maximum(TAUS, 1e-9))
     keep = np.where(TAUS > 0, TAUS * (1.0 - a), 0.0)
-    return a[None, :], keep[None, :]
+    return a[:, None], keep[:, None]
 
 
 @lru_cache(maxsize=len(DEAD_TICKS))
 def _order(head: int) -> tuple[int, ...]:
     """Ring slots by dead time: the slot of the period d ticks ago, for d = 0 .. D - 1."""
     return tuple((head - d) % len(DEAD_TICKS) for d in DEAD_TICKS)
-
-
-def last_axis_extremes(a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The least and greatest of ``a`` along its last (short, candidate) axis.
-
-    numpy reduces a short contiguous axis one row at a time: for 10,000 rows of 15 candidates
-    that is 6x slower than the 14 elementwise minimum/maximum passes over the columns done here.
-    For a few rows (the companion's one) the plain reduction is fewer calls.
-    """
-    if a.shape[0] < LARGE_BANK:
-        return a.min(axis=-1), a.max(axis=-1)
-    lo = a[..., 0].copy()
-    hi = lo.copy()
-    for k in range(1, a.shape[-1]):
-        col = a[..., k]
-        np.minimum(lo, col, out=lo)
-        np.maximum(hi, col, out=hi)
-    return lo, hi
 
 
 MAX_GAP_PERIODS = 25  # a late tick steps the models through at most this many periods
@@ -204,17 +191,17 @@ def tick_periods(elapsed_s: float | None, carry_s: float, dt_s: float) -> tuple[
 
 
 def _step(state: IdentState, u: np.ndarray, cfg: IdentConfig) -> IdentState:
-    """Every lag's filter through one period of the held command ``u`` (N, 1); the ring takes its
+    """Every lag's filter through one period of the held command ``u`` (1, N); the ring takes its
     predicted course change (and the change's extremes over the lags)."""
     a, keep = _decay(cfg.dt_s)
     w_u = state.rate - u
     step = w_u * keep
-    step += u * cfg.dt_s  # (N, T) each lag's course change over the period, no dead time
+    step += u * cfg.dt_s  # (T, N) each lag's course change over the period, no dead time
     rate = w_u
     rate *= a
     rate += u
     head = (state.head + 1) % len(DEAD_TICKS)
-    span = (*state.span[:head], last_axis_extremes(step), *state.span[head + 1 :])
+    span = (*state.span[:head], (step.min(axis=0), step.max(axis=0)), *state.span[head + 1 :])
     step = step.astype(COST_DTYPE)  # (what the scoring reads: rounded once here, not once per dead time per tick)
     past = (*state.past[:head], step, *state.past[head + 1 :])  # the oldest slot gives way (no copy)
     return replace(state, rate=rate, past=past, head=head, span=span)
@@ -248,7 +235,7 @@ def update(
         course = np.full_like(course, np.nan)
     if k == 0:  # sooner than half a period after the last: nothing to step, nothing to score
         return replace(state, carry_s=carry, course_prev=np.full_like(course, np.nan))
-    u = np.asarray(omega_held, dtype=float)[:, None]  # (N, 1) the command held over the tick
+    u = np.asarray(omega_held, dtype=float)[None, :]  # (1, N) the command held over the tick
     for _ in range(min(k, MAX_GAP_PERIODS)):
         state = _step(state, u, cfg)
     seen = np.isfinite(state.course_prev) & np.isfinite(course) & on_time
@@ -271,7 +258,7 @@ def update(
     return replace(stepped, cost=cost, lag_s=lag, dead_s=dead, evidence=evidence)
 
 
-BLOCK_ROWS = 1024  # UAVs scored at a time: a block's bank (0.9 MB) and its temporaries stay in cache
+BLOCK_ROWS = 1024  # UAVs scored at a time: a block's bank (0.4 MB) and its temporaries stay in cache
 
 
 def _score(
@@ -283,7 +270,7 @@ def _score(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The forgotten cost after this tick's errors, and each UAV's least penalised (lag, dead time).
 
-    ``changes``: per dead time (N, T) each candidate's course change over the period.
+    ``changes``: per dead time (T, N) each candidate's course change over the period.
 
     Block by block of ``BLOCK_ROWS`` UAVs: at 10,000 UAVs the bank is 8 MB, and each pass of
     numpy over all of it (the forgetting, the errors, the penalty, the argmin) went to memory;
@@ -292,29 +279,33 @@ def _score(
     n = meas.shape[0]
     lam = math.exp(-cfg.dt_s / cfg.memory_s)
     every = bool(excited.all())
-    forget = lam if every else np.where(excited, lam, 1.0).astype(COST_DTYPE)[:, None, None]
+    forget = lam if every else np.where(excited, lam, 1.0).astype(COST_DTYPE)
     cost = state.buffers.swap(state.cost) if n >= LARGE_BANK else np.empty_like(state.cost)
-    penalty = (cfg.prior_weight * _penalty(cfg)[None]).astype(COST_DTYPE)  # (mixed precision is numpy's slow path)
+    penalty = (cfg.prior_weight * _penalty(cfg)).astype(COST_DTYPE)  # (mixed precision is numpy's slow path)
+    n_dead, n_lag = len(changes), changes[0].shape[0]
     lag, dead = np.empty(n), np.empty(n)
     for a in range(0, n, BLOCK_ROWS):
         b = min(n, a + BLOCK_ROWS)
         rows = slice(a, b)
-        err2 = np.empty((b - a, len(changes), changes[0].shape[1]), dtype=COST_DTYPE)  # (m, D, T) by dead time
-        m_rows = meas[rows, None].astype(COST_DTYPE)
+        err2 = np.empty((n_dead, n_lag, b - a), dtype=COST_DTYPE)  # (D, T, m) by dead time
+        m_rows = meas[rows].astype(COST_DTYPE)
         for d, c in enumerate(changes):  # (a period's change is far below pi: no wrap)
-            np.subtract(m_rows, c[rows], out=err2[:, d, :])
+            np.subtract(m_rows, c[:, rows], out=err2[d])
         err2 *= err2
         if not every:
-            err2 *= excited[rows, None, None]
-        c = cost[rows]
-        np.multiply(state.cost[rows], forget if every else forget[rows], out=c)
+            err2 *= excited[rows]
+        c = cost[:, :, rows]
+        np.multiply(state.cost[:, :, rows], forget if every else forget[rows], out=c)
         c += err2
-        best = c.reshape(b - a, -1).min(axis=1)
-        j = np.multiply(penalty, best[:, None, None], out=err2)
+        best = c.min(axis=(0, 1))
+        j = np.multiply(penalty, best, out=err2)
         j += c
-        di, ti = np.unravel_index(j.reshape(b - a, -1).argmin(axis=1), j.shape[1:])
+        # The least (dead, lag), first in (dead, lag) order on a tie: the dead time whose best lag
+        # is least, then that lag. (numpy's argmin across rows copies the block transposed: 4 ms a tick.)
+        di = j.min(axis=1).argmin(axis=0)
+        j_dead = j[di, :, np.arange(b - a)]  # (m, T) each UAV's row of its best dead time
         # Parabola through the neighbours on the lag axis (the grid is uneven: use the real abscissae).
-        lag[rows] = refine_on_grid(TAUS, j[np.arange(b - a), di, :], ti)
+        lag[rows] = refine_on_grid(TAUS, j_dead, j_dead.argmin(axis=1))
         dead[rows] = np.asarray(DEAD_TICKS)[di] * cfg.dt_s
     return cost, lag, dead
 

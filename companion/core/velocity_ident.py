@@ -27,10 +27,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
-from companion.core.ident import last_axis_extremes, on_period, refine_on_grid
+from companion.core.ident import on_period, refine_on_grid
 
 TAUS_S = (0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5, 0.6, 0.7, 0.8, 1.0, 1.2)
 
@@ -48,9 +49,9 @@ class VelocityIdentConfig:
 
 @dataclass
 class VelocityIdentState:
-    pred: np.ndarray  # (N, 2, K) each candidate's predicted velocity [m/s] (NaN: not started)
-    cost: np.ndarray  # (N, K) forgotten sum of squared velocity errors [m^2/s^2]
-    s_prev: np.ndarray  # (N, 2) setpoint held since the last tick [m/s]
+    pred: np.ndarray  # (2, K, N) each candidate's predicted velocity [m/s] (NaN: not started)
+    cost: np.ndarray  # (K, N) forgotten sum of squared velocity errors [m^2/s^2]
+    s_prev: np.ndarray  # (2, N) setpoint held since the last tick [m/s]
     lag_s: np.ndarray  # (N,) the estimate of tau_v
     evidence: np.ndarray  # (N,) excited periods seen
 
@@ -58,9 +59,9 @@ class VelocityIdentState:
     def initial(n: int, cfg: VelocityIdentConfig) -> VelocityIdentState:
         k = len(TAUS_S)
         return VelocityIdentState(
-            np.full((n, 2, k), np.nan),
-            np.zeros((n, k)),
-            np.zeros((n, 2)),
+            np.full((2, k, n), np.nan),
+            np.zeros((k, n)),
+            np.zeros((2, n)),
             np.full(n, cfg.prior_lag_s),
             np.zeros(n, int),
         )
@@ -85,37 +86,40 @@ def update(
     it on longer ones. A loop that never ticks within it (below ~16 Hz for 50 Hz) keeps the prior:
     no lead unless ``[vehicle] velocity_lag_s`` says otherwise (SITL, six companions on one core
     at 14.6 Hz; at 21 Hz it read 0.17-0.19 s for the fakes' 0.2 s).
+
+    The bank is held candidate-major, (axis, candidate, UAV): every pass runs over a contiguous
+    row of UAVs, and the extremes over the candidates are numpy's reduction across rows (at
+    10,000 UAVs, with the UAV axis first, the same arithmetic took 2.3x as long).
     """
     dt = cfg.dt_s if elapsed_s is None else max(0.0, elapsed_s)
     on_time = on_period(elapsed_s, cfg.dt_s)
-    v = np.asarray(v_m_s, dtype=float).reshape(-1, 2)
+    v = np.asarray(v_m_s, dtype=float).reshape(-1, 2).T  # (2, N)
     if not fresh:
         v = np.full_like(v, np.nan)
-    sp = np.asarray(setpoint_m_s, dtype=float).reshape(-1, 2)
-    taus = np.asarray(TAUS_S)
-    a = np.exp(-dt / np.maximum(taus, 1e-9))[None, None, :]  # (1, 1, K) per-period decay
-    started = np.isfinite(state.pred[:, 0, 0])  # the first sample only starts the candidates
-    measured = np.isfinite(v).all(axis=1)
+    sp = np.ascontiguousarray(np.asarray(setpoint_m_s, dtype=float).reshape(-1, 2).T)
+    a = _decay(dt)  # (K, 1) per-period decay
+    started = np.isfinite(state.pred[0, 0])  # the first sample only starts the candidates
+    measured = np.isfinite(v).all(axis=0)
     all_started, all_measured = bool(started.all()), bool(measured.all())  # the usual tick: no masks
     # (In place where it can: at 10,000 UAVs x 15 candidates the pass count is the cost.)
-    prev = state.pred if all_started else np.where(started[:, None, None], state.pred, v[:, :, None])
-    held = (state.s_prev if all_started else np.where(started[:, None], state.s_prev, v))[:, :, None]
+    prev = state.pred if all_started else np.where(started, state.pred, v[:, None, :])
+    held = (state.s_prev if all_started else np.where(started, state.s_prev, v))[:, None, :]
     pred = prev - held
     pred *= a
     pred += held  # where each candidate is now
-    err = v[:, :, None] - pred
+    err = v[:, None, :] - pred
     if not all_measured:
-        err = np.where(measured[:, None, None], err, 0.0)
-    e2 = np.einsum("nck,nck->nk", err, err)
-    lo, hi = last_axis_extremes(pred)
-    spread = np.hypot(*(hi - lo).T)
+        err = np.where(measured, err, 0.0)
+    e2 = err[0] * err[0]
+    e2 += err[1] * err[1]  # (K, N)
+    spread = np.hypot(*(pred.max(axis=1) - pred.min(axis=1)))
     excited = started & measured & on_time & (spread > cfg.excitation_m_s)
     lam = math.exp(-dt / cfg.memory_s)
     if excited.all():
         cost = state.cost * lam
         cost += e2
     else:
-        cost = np.where(excited[:, None], lam * state.cost + e2, state.cost)
+        cost = np.where(excited, lam * state.cost + e2, state.cost)
     evidence = state.evidence + excited
     pull = 1.0 - math.exp(-dt / cfg.pull_s)
     err *= pull
@@ -125,13 +129,22 @@ def update(
     return VelocityIdentState(pred, cost, sp, _estimate(cost, evidence, cfg), evidence)
 
 
+@lru_cache(maxsize=8)
+def _decay(dt_s: float) -> np.ndarray:
+    """(K, 1) each candidate's decay over ``dt_s`` (read-only: shared between ticks)."""
+    a = np.exp(-dt_s / np.maximum(np.asarray(TAUS_S), 1e-9))[:, None]
+    a.flags.writeable = False
+    return a
+
+
 def _estimate(cost: np.ndarray, evidence: np.ndarray, cfg: VelocityIdentConfig) -> np.ndarray:
+    """(N,) the least penalised lag of each UAV's cost (K, N)."""
     taus = np.asarray(TAUS_S)
     eps = 0.05
     penalty = np.log((taus + eps) / (cfg.prior_lag_s + eps)) ** 2
-    best = last_axis_extremes(cost)[0]
-    j = cost + cfg.prior_weight * best[:, None] * penalty[None, :]
-    vertex = refine_on_grid(taus, j, j.argmin(axis=1))
+    j = (cfg.prior_weight * cost.min(axis=0)) * penalty[:, None]
+    j += cost
+    vertex = refine_on_grid(taus, j.T, j.argmin(axis=0))
     return np.where(evidence < cfg.min_evidence, cfg.prior_lag_s, vertex)
 
 
