@@ -163,6 +163,13 @@ class Plant:
     loop_jitter_s: float = doc(
         0.0, "... and each of its ticks a further 0 to this late (uniform): a loaded host's scheduler", low=0.0
     )
+    loop_latency_s: float = doc(
+        0.0,
+        "... and each UAV's setpoint reaches its autopilot 0 to this long after the pose it was computed"
+        " from (uniform, per UAV and tick; at most until the next tick): the companion's compute and"
+        " its link under load",
+        low=0.0,
+    )
 
 
 @dataclass(frozen=True)

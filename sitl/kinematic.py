@@ -164,6 +164,13 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
     jitter_steps = int(round(cfg.plant.loop_jitter_s / dt)) if late else 0
     tick_rng = np.random.default_rng(cfg.sim.seed + 1)  # its own stream: the others' draws stay as they were
     period_s = every * dt if late else None
+    # plant.loop_latency_s: each UAV's new setpoint reaches the plant 0..latency after its tick's
+    # pose (the companion's compute and link under load), before the next tick; until then the
+    # last one flies.
+    latency_steps = int(round(cfg.plant.loop_latency_s / dt)) if cfg.control.rate_hz > 0 else 0
+    apply_k = None  # (N,) the step each UAV's pending setpoint applies at (None: nothing pending)
+    fwd_held = left_held = np.zeros(n)  # the setpoint sent last (set at the first tick, step 0)
+    flying: tuple = ()  # with a latency: (forward, left, yaw rate) in force until each new one arrives
     tick_k, next_tick_k = -every, 0  # the last tick's step and the next one's
 
     r0, phi0 = heading_to_target(x0, y0, th0, xt, yt)
@@ -223,6 +230,8 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
                     float(state.receding_s[i]), float(state.receding_own_s[i]), lcfg.converge_window_s
                 )
             active &= ~receding
+            if apply_k is not None:  # what flies until each UAV's new setpoint arrives
+                flying = _flying(k, apply_k, flying, (fwd_held, left_held, w_cmd))
             w_cmd = np.where(active, omega, 0.0)
             counts = np.broadcast_to(cnt, (n,)) & active
             net.send(k, now, np.broadcast_to(value, (n,)), active)
@@ -235,13 +244,22 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
             )
             fwd, left = body_velocity(v_cmd * (1.0 + trim), w_nose, vstate.lag_s)
             fwd_held, left_held = _held(active, fwd, left)  # until the next tick, or until a UAV stops
+            if latency_steps:
+                if apply_k is None:
+                    flying = (fwd_held, left_held, w_cmd)
+                # (at most until the next tick: a loop does not tick again before it has sent)
+                apply_k = k + np.minimum(tick_rng.integers(0, latency_steps + 1, n), next_tick_k - k - 1)
             if cfg.control.identify:
                 yaw_mid = plant.yaw + 0.5 * hold_s * w_nose  # the autopilot turns it with the nose
                 sp1, sp2 = body_to_world(fwd_held, left_held, yaw_mid)
                 v_now, sp_now = np.stack([plant.v1, plant.v2], axis=1), np.stack([sp1, sp2], axis=1)
                 vstate = velocity_ident.update(vstate, v_now, sp_now, vcfg, elapsed_s=period_s)
         # The plant flies the held setpoint; stopped UAVs hover.
-        plant.step(dt, fwd_held, left_held, w_cmd)
+        if apply_k is not None:
+            f_fwd, f_left, f_w = _flying(k, apply_k, flying, (fwd_held, left_held, w_cmd))
+            plant.step(dt, np.where(active, f_fwd, 0.0), np.where(active, f_left, 0.0), f_w)
+        else:
+            plant.step(dt, fwd_held, left_held, w_cmd)
         x, y = plant.p1, plant.p2
         robot_steps += np.count_nonzero(active)
         t = now + dt
@@ -335,6 +353,13 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
             summary["cause"] = f"{sep_stats.pairs} pairs closer than 2 r_c = {sep_stats.safe_m:g} m"
     summary["flags"] = flags(summary)
     return SimResult(summary, hist, k + 1, robot_steps)
+
+
+def _flying(k: int, apply_k: np.ndarray, old: tuple, new: tuple) -> tuple:
+    """(forward, left, yaw rate) the plant flies at step ``k``: each UAV's ``new`` setpoint from its
+    ``apply_k`` on, the ``old`` one before (plant.loop_latency_s)."""
+    due = k >= apply_k
+    return tuple(np.where(due, a_new, a_old) for a_old, a_new in zip(old, new, strict=True))
 
 
 def _held(active: np.ndarray, fwd_m_s: np.ndarray, left_m_s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

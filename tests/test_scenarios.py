@@ -6,6 +6,7 @@ import os
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from companion.config import load
@@ -108,6 +109,23 @@ def test_a_companion_whose_loop_ticks_slower_than_configured_still_arrives(name:
     assert s["arrived"] == s["n"] and s["left_arena"] == 0, s
     assert s["spread_s"] <= 0.05, s
     assert s["ratio"] <= 1.15, s
+
+
+def test_the_simulator_flies_each_setpoint_after_its_latency() -> None:
+    """``plant.loop_latency_s``: a tick's setpoint reaches the plant 0..latency after the pose
+    it was computed from (per UAV), never after the next tick. The plant's yaw rate (no lag
+    here) is the command in force: it changes only at a tick plus at most the latency."""
+    sets = ["plant.yaw_rate_lag_s=0", "plant.velocity_lag_s=0", "sim.t_max_s=1", "control.rate_hz=10"]
+    ref = run(load(CONFIGS / "table1_set2.toml", sets), record=True, max_samples=1000).history.arrays()
+    late = run(load(CONFIGS / "table1_set2.toml", [*sets, "plant.loop_latency_s=0.05"]), record=True, max_samples=1000)
+    h = late.history.arrays()
+    t = np.round(h["t_s"], 6)
+    changed = np.any(np.diff(h["omega"], axis=0) != 0.0, axis=1)  # the rate in force changed in (t[k], t[k+1]]
+    since_tick = np.round(t[1:][changed] % 0.1, 6)
+    assert changed.sum() >= 5 and np.all((since_tick > 0.0) & (since_tick <= 0.05 + 1e-6)), since_tick
+    assert np.any(since_tick > 0.002)  # and not all at the tick: some UAV's setpoint arrived late
+    ref_changed = np.any(np.diff(ref["omega"], axis=0) != 0.0, axis=1)
+    assert np.all(np.round(ref["t_s"][1:][ref_changed] % 0.1, 6) <= 0.001 + 1e-6)  # no latency: at the tick
 
 
 @pytest.mark.parametrize("name", ["table1_set2", "sim1_group4"])
