@@ -95,16 +95,24 @@ def cmd_sim(args: argparse.Namespace) -> int:
     report_md, run = kinematic.report_md, kinematic.run
 
     cfg: MissionConfig = load(resolve_config(args.config), args.set or [])
-    if args.plots:  # before the flight: a directory we cannot write is bad input, not a crash after it
-        try:
-            Path(args.plots).mkdir(parents=True, exist_ok=True)
-            probe = Path(args.plots) / ".companion-write-test"
-            probe.write_text("")
-            probe.unlink()
-        except OSError as exc:
-            print(f"companion sim: cannot write the plots to {args.plots}: {exc.strerror or exc}", file=sys.stderr)
-            return 2
-    result = run(cfg, record=bool(args.plots))
+    # Before the flight: a directory we cannot write is bad input, not a crash after it.
+    for what, where in (("plots", args.plots), ("flight logs", args.logs)):
+        if where:
+            try:
+                Path(where).mkdir(parents=True, exist_ok=True)
+                probe = Path(where) / ".companion-write-test"
+                probe.write_text("")
+                probe.unlink()
+            except OSError as exc:
+                print(f"companion sim: cannot write the {what} to {where}: {exc.strerror or exc}", file=sys.stderr)
+                return 2
+    if args.logs and len(cfg.uavs) > kinematic.LOGS_MAX_N:
+        print(
+            f"companion sim: --logs: at most {kinematic.LOGS_MAX_N} UAVs, this mission has {len(cfg.uavs)}",
+            file=sys.stderr,
+        )
+        return 2
+    result = run(cfg, record=bool(args.plots), logs_dir=args.logs)
     s = result.summary
     if args.plots:
         import numpy as np
@@ -134,11 +142,13 @@ def cmd_sim(args: argparse.Namespace) -> int:
         (Path(args.plots) / "report.md").write_text(report_md(s))
         (Path(args.plots) / "summary.json").write_text(json.dumps(s, indent=1))
         s["plots"] += [str(Path(args.plots) / "report.md"), str(Path(args.plots) / "summary.json")]
+    if args.logs:
+        s["logs"] = [str(Path(args.logs) / f"uav{a.id}.csv") for a in cfg.uavs]
     if args.json:
         print(json.dumps(s))
     else:
         print(_human(s))
-        for f in s.get("plots", []):
+        for f in s.get("plots", []) + s.get("logs", []):
             print(f"  wrote {f}")
     return 0 if s["ok"] else 1
 

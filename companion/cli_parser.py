@@ -92,6 +92,11 @@ def build_parser(handlers: dict[str, Callable], fault_names: list[str] | None = 
     s.add_argument("--json", action="store_true", help="print one JSON object instead of the report")
     s.add_argument("--list", action="store_true", help="list the shipped missions and exit")
     s.add_argument("--plots", metavar="DIR", help="write PNG figures to DIR")
+    s.add_argument(
+        "--logs",
+        metavar="DIR",
+        help="write each UAV's flight log to DIR (uav<id>.csv, as `companion fly --log` writes it; up to 200 UAVs)",
+    )
     s.set_defaults(func=handlers["sim"])
     f = _command(
         sub,

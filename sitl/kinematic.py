@@ -115,13 +115,17 @@ class _Network:
         return consensus.edge_max(np.full(n, -np.inf), self.dst, self.val, self.received, now_s, self.timeout_s)
 
 
-def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> SimResult:
+def run(
+    cfg: MissionConfig, record: bool = True, max_samples: int = 4000, logs_dir: str | Path | None = None
+) -> SimResult:
     """Fly the mission in the kinematic world; returns the summary of ``companion sim --json``.
 
     The world flies ``[plant]``; the law sees the pose through ``plant.pose_noise_m`` and the
     course (direction of travel) through ``plant.heading_noise_rad``, and believes what
     ``[vehicle]`` and the identification say. A UAV that leaves the arena or whose team
     deadline keeps receding stops there (hovers) with its reason, as ``companion fly`` would.
+    ``logs_dir``: each UAV's flight log there (``uav<id>.csv``, the companion's schema, one row
+    a control tick), at most ``LOGS_MAX_N`` UAVs.
     """
     u = cfg.uavs
     n = len(u)
@@ -190,6 +194,7 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
     rec_every = max(1, steps_total // max_samples)
     robot_steps = 0
     sep_every = 1 if n <= 1000 else every  # separation every step (each control tick for huge teams)
+    logs = _Logs(logs_dir, cfg) if logs_dir is not None else None
     k = 0
     for k in range(steps_total):
         now = k * dt
@@ -211,7 +216,8 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
             if cfg.control.identify:
                 istate = ident.update(istate, thm, w_cmd, icfg, elapsed_s=period_s)
             obs = Obs(xm, ym, thm, xt, yt, v_cmd, wbar, now, istate.lag_s, istate.dead_s, period_s=period_s)
-            omega, value, new_state, cnt = step(obs, net.neighbour_max(n, now), state, lcfg)
+            nmax = net.neighbour_max(n, now)
+            omega, value, new_state, cnt = step(obs, nmax, state, lcfg)
             if av.enabled and av.method == "paper":
                 trig = avoidance.triggered(xm, ym, thm, v_cmd, rho, av.disk_radius_m, av.trigger_distance_m, active)
                 omega = np.where(trig, wbar, omega)
@@ -254,6 +260,24 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
                 sp1, sp2 = body_to_world(fwd_held, left_held, yaw_mid)
                 v_now, sp_now = np.stack([plant.v1, plant.v2], axis=1), np.stack([sp1, sp2], axis=1)
                 vstate = velocity_ident.update(vstate, v_now, sp_now, vcfg, elapsed_s=period_s)
+            if logs is not None:
+                logs.tick(
+                    now,
+                    active,
+                    t_arrive,
+                    reason,
+                    plant,
+                    xm,
+                    ym,
+                    value,
+                    nmax,
+                    w_cmd,
+                    fwd_held,
+                    left_held,
+                    hold_s,
+                    istate,
+                    vstate,
+                )
         # The plant flies the held setpoint; stopped UAVs hover.
         if apply_k is not None:
             f_fwd, f_left, f_w = _flying(k, apply_k, flying, (fwd_held, left_held, w_cmd))
@@ -302,6 +326,8 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
     for i in range(n):
         if not reason[i]:
             reason[i] = f"no arrival by sim.t_max_s = {cfg.sim.t_max_s:g} s"
+    if logs is not None:
+        logs.close(t_end, t_arrive, reason)
     arrived = int(np.isfinite(t_arrive).sum())
     if t_first is not None:
         s_m, s_s = spread(d_first, v_cmd, radius)
@@ -353,6 +379,84 @@ def run(cfg: MissionConfig, record: bool = True, max_samples: int = 4000) -> Sim
             summary["cause"] = f"{sep_stats.pairs} pairs closer than 2 r_c = {sep_stats.safe_m:g} m"
     summary["flags"] = flags(summary)
     return SimResult(summary, hist, k + 1, robot_steps)
+
+
+LOGS_MAX_N = 200  # flight logs for teams up to this size (a row per UAV and tick is Python's pace)
+
+
+class _Logs:
+    """Each UAV's flight log (:class:`companion.io.flightlog.FlightLog`), written as the simulator
+    flies: a tick row per control tick while it flies, and its end as the companion logs it
+    (``state fly -> arrived: ...``, or ``fly -> abort: <reason>``), so every tool that reads a
+    companion's log reads these. Times: the flight clock as the epoch (the start is 0)."""
+
+    def __init__(self, logs_dir: str | Path, cfg: MissionConfig) -> None:
+        from companion.io.flightlog import FlightLog
+
+        if len(cfg.uavs) > LOGS_MAX_N:
+            raise ValueError(f"flight logs: at most {LOGS_MAX_N} UAVs, this mission has {len(cfg.uavs)}")
+        self.altitude_m = cfg.mission.altitude_m
+        self.ids = [a.id for a in cfg.uavs]
+        self.logs = []
+        for a in cfg.uavs:
+            log = FlightLog(
+                Path(logs_dir) / f"uav{a.id}.csv",
+                [],
+                (a.target_x_m, a.target_y_m, a.speed_m_s, a.max_yaw_rate_rad_s),
+                uav_id=a.id,
+                law=cfg.control.law,
+            )
+            log.start_epoch_s = 0.0
+            log.event(0.0, "fly", "state ready -> fly: start (kinematic simulator)", "OFFBOARD")
+            self.logs.append(log)
+        self.flying = np.ones(len(cfg.uavs), bool)
+
+    def _end(self, i: int, t_s: float, reason: str) -> None:
+        to = "arrived" if reason == "arrived" else "abort"
+        text = f"state fly -> {to}: {'within the arrival radius' if to == 'arrived' else reason}"
+        self.logs[i].event(t_s, to, text, "OFFBOARD")
+        self.flying[i] = False
+
+    def tick(self, now, active, t_arrive, reason, plant, xm, ym, value, nmax, omega, fwd, left, hold_s, istate, vstate):
+        """One control tick: the ends of those that stopped since the last, a row for each flying."""
+        from types import SimpleNamespace
+
+        for i in np.nonzero(self.flying & ~active)[0]:
+            self._end(int(i), float(t_arrive[i]) if np.isfinite(t_arrive[i]) else now, reason[i])
+        n = len(self.logs)
+        value, nmax = np.broadcast_to(value, (n,)), np.broadcast_to(nmax, (n,))
+        lag, dead, vlag = (np.broadcast_to(a, (n,)) for a in (istate.lag_s, istate.dead_s, vstate.lag_s))
+        for i in np.nonzero(active)[0]:
+            pose = SimpleNamespace(
+                x_m=float(xm[i]), y_m=float(ym[i]), z_m=self.altitude_m, theta_rad=float(plant.yaw[i])
+            )
+            r = math.hypot(self.logs[i].target[0] - pose.x_m, self.logs[i].target[1] - pose.y_m)
+            self.logs[i].row(
+                now,
+                pose,
+                r,
+                float(value[i]),
+                float(nmax[i]),
+                float(omega[i]),
+                float(fwd[i]),
+                0.0,
+                "OFFBOARD",
+                "fly",
+                {},
+                hold_s,
+                0.0,
+                0.0,
+                left=float(left[i]),
+                lag_s=float(lag[i]),
+                velocity_lag_s=float(vlag[i]),
+                dead_s=float(dead[i]),
+            )
+
+    def close(self, t_end: float, t_arrive: np.ndarray, reason: list[str]) -> None:
+        for i in np.nonzero(self.flying)[0]:
+            self._end(int(i), float(t_arrive[i]) if np.isfinite(t_arrive[i]) else t_end, reason[i])
+        for log in self.logs:
+            log.close()
 
 
 def _flying(k: int, apply_k: np.ndarray, old: tuple, new: tuple) -> tuple:

@@ -93,6 +93,37 @@ def test_a_failed_sim_still_writes_its_report_plots_and_json(tmp_path: Path) -> 
     assert (tmp_path / "trajectories.png").stat().st_size > 10_000
 
 
+def test_sim_writes_each_uavs_flight_log_that_the_companions_readers_read(tmp_path: Path) -> None:
+    """``--logs``: the kinematic run logged as the companion logs a flight (one schema): a row a
+    control tick, the end as a state change; the readers and ``companion plot`` take them."""
+    from companion.io.flightlog import header_problem, outcome, read_events, read_ticks
+
+    p = companion("sim", str(CONFIGS / "table1_set2.toml"), "--json", "--logs", str(tmp_path / "ok"))
+    assert p.returncode == 0, p.stderr
+    s = json.loads(p.stdout)
+    assert s["logs"] == [str(tmp_path / "ok" / f"uav{u['id']}.csv") for u in s["uavs"]]
+    for u, log in zip(s["uavs"], s["logs"], strict=True):
+        assert header_problem(log) is None
+        ticks = read_ticks(log)
+        assert len(ticks["t_flight_s"]) > 500 and (ticks["uav"] == u["id"]).all()
+        assert abs(ticks["t_flight_s"][-1] - u["t_arrive_s"]) < 0.03  # ticks until it arrived (50 Hz)
+        assert ticks["r_m"][-1] < 0.05 and ticks["r_m"][0] > 1.0
+        end = outcome(log)
+        assert end.arrived and end.state == "arrived"
+        assert abs(read_events(log)[-1].t_epoch_s - u["t_arrive_s"]) < 1e-6
+    p = companion("plot", *s["logs"], "--out", str(tmp_path / "plots"))
+    assert p.returncode == 0 and (tmp_path / "plots" / "trajectories.png").exists(), p.stderr
+
+    p = companion("sim", str(CONFIGS / "table1_set2.toml"), "--set", "sim.t_max_s=2", "--logs", str(tmp_path / "no"))
+    assert p.returncode == 1
+    end = outcome(tmp_path / "no" / "uav1.csv")
+    assert not end.arrived and end.state == "abort" and end.reason == "no arrival by sim.t_max_s = 2 s"
+
+    big = ["--set", "generator.n=201", "--logs", str(tmp_path / "big")]
+    p = companion("sim", str(CONFIGS / "sim2_random50.toml"), *big)
+    assert p.returncode == 2 and "at most 200 UAVs" in p.stderr and "Traceback" not in p.stderr
+
+
 def test_bench_prints_figures() -> None:
     p = companion("bench", "--quick")
     assert p.returncode == 0, p.stderr
