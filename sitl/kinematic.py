@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -382,6 +383,7 @@ def run(
 
 
 LOGS_MAX_N = 200  # flight logs for teams up to this size (a row per UAV and tick is Python's pace)
+LOG_MODE = "OFFBOARD"  # the flight mode the logs show: the simulated vehicle flies the companion's setpoints
 
 
 class _Logs:
@@ -396,7 +398,6 @@ class _Logs:
         if len(cfg.uavs) > LOGS_MAX_N:
             raise ValueError(f"flight logs: at most {LOGS_MAX_N} UAVs, this mission has {len(cfg.uavs)}")
         self.altitude_m = cfg.mission.altitude_m
-        self.ids = [a.id for a in cfg.uavs]
         self.logs = []
         for a in cfg.uavs:
             log = FlightLog(
@@ -407,20 +408,18 @@ class _Logs:
                 law=cfg.control.law,
             )
             log.start_epoch_s = 0.0
-            log.event(0.0, "fly", "state ready -> fly: start (kinematic simulator)", "OFFBOARD")
+            log.event(0.0, "fly", "state ready -> fly: start (kinematic simulator)", LOG_MODE)
             self.logs.append(log)
         self.flying = np.ones(len(cfg.uavs), bool)
 
     def _end(self, i: int, t_s: float, reason: str) -> None:
         to = "arrived" if reason == "arrived" else "abort"
         text = f"state fly -> {to}: {'within the arrival radius' if to == 'arrived' else reason}"
-        self.logs[i].event(t_s, to, text, "OFFBOARD")
+        self.logs[i].event(t_s, to, text, LOG_MODE)
         self.flying[i] = False
 
     def tick(self, now, active, t_arrive, reason, plant, xm, ym, value, nmax, omega, fwd, left, hold_s, istate, vstate):
         """One control tick: the ends of those that stopped since the last, a row for each flying."""
-        from types import SimpleNamespace
-
         for i in np.nonzero(self.flying & ~active)[0]:
             self._end(int(i), float(t_arrive[i]) if np.isfinite(t_arrive[i]) else now, reason[i])
         n = len(self.logs)
@@ -440,7 +439,7 @@ class _Logs:
                 float(omega[i]),
                 float(fwd[i]),
                 0.0,
-                "OFFBOARD",
+                LOG_MODE,
                 "fly",
                 {},
                 hold_s,

@@ -27,13 +27,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import lru_cache
 
 import numpy as np
 
 from companion.core.ident import on_period, refine_on_grid
 
 TAUS_S = (0.0, 0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.35, 0.4, 0.5, 0.6, 0.7, 0.8, 1.0, 1.2)
+TAUS = np.asarray(TAUS_S)
 
 
 @dataclass(frozen=True)
@@ -97,7 +97,7 @@ def update(
     if not fresh:
         v = np.full_like(v, np.nan)
     sp = np.ascontiguousarray(np.asarray(setpoint_m_s, dtype=float).reshape(-1, 2).T)
-    a = _decay(dt)  # (K, 1) per-period decay
+    a = np.exp(-dt / np.maximum(TAUS, 1e-9))[:, None]  # (K, 1) each candidate's decay over the tick
     started = np.isfinite(state.pred[0, 0])  # the first sample only starts the candidates
     measured = np.isfinite(v).all(axis=0)
     all_started, all_measured = bool(started.all()), bool(measured.all())  # the usual tick: no masks
@@ -129,22 +129,13 @@ def update(
     return VelocityIdentState(pred, cost, sp, _estimate(cost, evidence, cfg), evidence)
 
 
-@lru_cache(maxsize=8)
-def _decay(dt_s: float) -> np.ndarray:
-    """(K, 1) each candidate's decay over ``dt_s`` (read-only: shared between ticks)."""
-    a = np.exp(-dt_s / np.maximum(np.asarray(TAUS_S), 1e-9))[:, None]
-    a.flags.writeable = False
-    return a
-
-
 def _estimate(cost: np.ndarray, evidence: np.ndarray, cfg: VelocityIdentConfig) -> np.ndarray:
     """(N,) the least penalised lag of each UAV's cost (K, N)."""
-    taus = np.asarray(TAUS_S)
     eps = 0.05
-    penalty = np.log((taus + eps) / (cfg.prior_lag_s + eps)) ** 2
+    penalty = np.log((TAUS + eps) / (cfg.prior_lag_s + eps)) ** 2
     j = (cfg.prior_weight * cost.min(axis=0)) * penalty[:, None]
     j += cost
-    vertex = refine_on_grid(taus, j.T, j.argmin(axis=0))
+    vertex = refine_on_grid(TAUS, j.T, j.argmin(axis=0))
     return np.where(evidence < cfg.min_evidence, cfg.prior_lag_s, vertex)
 
 
