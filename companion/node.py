@@ -47,7 +47,7 @@ from companion.config import ConfigError, MissionConfig, cbf_config, ident_confi
 from companion.core import cbf, ident, velocity_ident
 from companion.core.law import LawState, Obs, hold_value, receding_cause, step
 from companion.core.metrics import pass_distance_m
-from companion.core.setpoint import body_to_world, body_velocity, speed_trim
+from companion.core.setpoint import body_to_world, body_velocity, slow_acceleration, speed_trim, world_to_body
 from companion.io.autopilot import Autopilot, Pose
 from companion.io.flightlog import REJECTED_EVENT, WARNING_CODES, FlightLog, event_code
 from companion.io.keys import credentials
@@ -433,6 +433,7 @@ class Node:
         vstate = velocity_ident.VelocityIdentState.initial(1, vcfg)
         next_ident_log = 5.0
         trim = 0.0  # the forward-speed trim (core/setpoint.speed_trim)
+        slow = (0.0, 0.0)  # the turn's acceleration the velocity loop's integral supplies (core/setpoint.py)
         period = 1.0 / cfg.control.rate_hz
         radius = cfg.mission.arrival_radius_m
         next_tick_mono_s = time.monotonic()
@@ -462,7 +463,7 @@ class Node:
                 obs = self._obs(pose.x_m, pose.y_m, pose.theta_rad, now_epoch_s)
                 value, lstate = hold_value(obs, lstate, lcfg, float(istate.lag_s[0]) + period)
                 istate, omega_prev = ident.restart(istate), 0.0
-                vstate = velocity_ident.restart(vstate)
+                vstate, slow = velocity_ident.restart(vstate), (0.0, 0.0)
                 await self.ap.send_setpoint(0.0, 0.0, 0.0)
                 self.last_setpoint_mono_s = time.monotonic()
                 self.peers.publish(float(value), cfg.control.law, "fly")
@@ -522,7 +523,10 @@ class Node:
                 c.speed_trim_max,
                 fresh and speed_now >= 0.8 * u.speed_m_s,
             )
-            forward, left = body_velocity(u.speed_m_s * (1.0 + trim), w_nose, float(vstate.lag_s[0]))
+            speed_sp, yaw = u.speed_m_s * (1.0 + trim), pose.theta_rad
+            held_s = period if elapsed_s is None else elapsed_s
+            slow = slow_acceleration(slow, speed_sp, w_nose, yaw, held_s, float(vstate.integral_1_s[0]))
+            forward, left = body_velocity(speed_sp, w_nose, float(vstate.lag_s[0]), *world_to_body(*slow, yaw))
             if cfg.control.identify:
                 sp = body_to_world(forward, left, pose.theta_rad + 0.5 * period * w_nose)  # turned with the nose
                 vstate = velocity_ident.update(vstate, [[pose.vx_m_s, pose.vy_m_s]], [sp], vcfg, fresh, elapsed_s)
@@ -555,6 +559,7 @@ class Node:
                     float(istate.lag_s[0]),
                     float(vstate.lag_s[0]),
                     float(istate.dead_s[0]),
+                    float(vstate.integral_1_s[0]),
                 )
             last_tick_mono_s = tick_mono_s
             if self.o.stall_at_s is not None and now_epoch_s - start_epoch > self.o.stall_at_s:
@@ -644,7 +649,8 @@ class Node:
     def _ident_text(istate: ident.IdentState, vstate: velocity_ident.VelocityIdentState) -> str:
         return (
             f"identified turn response: lag {float(istate.lag_s[0]):.3f} s, dead time {float(istate.dead_s[0]):.3f} s"
-            f" ({int(istate.evidence[0])} excited periods); velocity loop lag {float(vstate.lag_s[0]):.3f} s"
+            f" ({int(istate.evidence[0])} excited periods); velocity loop lag {float(vstate.lag_s[0]):.3f} s,"
+            f" integral {_integral_text(float(vstate.integral_1_s[0]))}"
         )
 
     def _check_mode(self, tick_mono_s: float) -> FlightMode | None:
@@ -700,3 +706,8 @@ class Node:
         if exc.hold and self.ap.system is not None:
             refused = await asyncio.get_running_loop().run_in_executor(None, self.ap.hold_now)
             self.event(hold_outcome(refused))
+
+
+def _integral_text(rate_1_s: float) -> str:
+    """The velocity loop's identified integral time, in words (1 / rate; none for a first-order loop)."""
+    return f"{1.0 / rate_1_s:.1f} s" if rate_1_s > 0 else "none"

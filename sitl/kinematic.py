@@ -30,7 +30,7 @@ from companion.core import avoidance, cbf, consensus, ident, velocity_ident
 from companion.core.dubins import heading_to_target, path_length
 from companion.core.law import LawState, Obs, receding_cause, step
 from companion.core.metrics import close_pairs, lower_bound, spread
-from companion.core.setpoint import body_to_world, body_velocity, speed_trim
+from companion.core.setpoint import body_to_world, body_velocity, slow_acceleration, speed_trim, world_to_body
 from companion.report import flags
 
 from .plant import Plant, plant_params
@@ -143,6 +143,7 @@ def run(
     plant = Plant(plant_params(cfg.plant), x0, y0, th0, v_cmd, seed=cfg.sim.seed + 1)
     w_cmd = np.zeros(n)
     fwd, left = v_cmd.copy(), np.zeros(n)
+    slow = (np.zeros(n), np.zeros(n))  # the turn's acceleration the velocity loop's integral supplies (setpoint)
     trim = np.zeros(n)  # the forward-speed trim (setpoint.speed_trim): the companion holds the speed it plans on
     lcfg = law_config(cfg)
     icfg = ident_config(cfg)
@@ -249,7 +250,9 @@ def run(
             trim = speed_trim(
                 trim, np.hypot(plant.v1, plant.v2), v_cmd, hold_s, c.speed_hold_s, c.speed_trim_max, active
             )
-            fwd, left = body_velocity(v_cmd * (1.0 + trim), w_nose, vstate.lag_s)
+            speed_sp = v_cmd * (1.0 + trim)
+            slow = slow_acceleration(slow, speed_sp, w_nose, plant.yaw, hold_s, vstate.integral_1_s)
+            fwd, left = body_velocity(speed_sp, w_nose, vstate.lag_s, *world_to_body(*slow, plant.yaw))
             fwd_held, left_held = _held(active, fwd, left)  # until the next tick, or until a UAV stops
             if latency_steps:
                 if apply_k is None:
@@ -366,6 +369,7 @@ def run(
                 "reason": reason[i],
                 "lag_s": float(istate.lag_s[i]),
                 "velocity_lag_s": float(vstate.lag_s[i]),
+                "velocity_integral_1_s": float(vstate.integral_1_s[i]),
                 "dead_s": float(istate.dead_s[i]),
             }
             for i, a in enumerate(u)
@@ -424,7 +428,9 @@ class _Logs:
             self._end(int(i), float(t_arrive[i]) if np.isfinite(t_arrive[i]) else now, reason[i])
         n = len(self.logs)
         value, nmax = np.broadcast_to(value, (n,)), np.broadcast_to(nmax, (n,))
-        lag, dead, vlag = (np.broadcast_to(a, (n,)) for a in (istate.lag_s, istate.dead_s, vstate.lag_s))
+        lag, dead, vlag, vint = (
+            np.broadcast_to(a, (n,)) for a in (istate.lag_s, istate.dead_s, vstate.lag_s, vstate.integral_1_s)
+        )
         for i in np.nonzero(active)[0]:
             pose = SimpleNamespace(
                 x_m=float(xm[i]), y_m=float(ym[i]), z_m=self.altitude_m, theta_rad=float(plant.yaw[i])
@@ -449,6 +455,7 @@ class _Logs:
                 lag_s=float(lag[i]),
                 velocity_lag_s=float(vlag[i]),
                 dead_s=float(dead[i]),
+                velocity_integral_1_s=float(vint[i]),
             )
 
     def close(self, t_end: float, t_arrive: np.ndarray, reason: list[str]) -> None:

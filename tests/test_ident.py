@@ -32,6 +32,7 @@ def _fly(params: PlantParams, seconds: float, lead_s: float = 0.0, turns: bool =
         vst = velocity_ident.update(vst, np.stack([plant.v1, plant.v2], axis=1), sp, vcfg)
         for _ in range(4):
             plant.step(DT / 4, fwd, left, omega)
+    _fly.integral_1_s = float(vst.integral_1_s[0])  # (the velocity loop's other parameter, for the tests that ask)
     return float(ist.lag_s[0]), float(vst.lag_s[0])
 
 
@@ -39,6 +40,26 @@ def _fly(params: PlantParams, seconds: float, lead_s: float = 0.0, turns: bool =
 def test_velocity_loop_lag_is_recovered(tau_v: float) -> None:
     _, found = _fly(PlantParams(model="first_order", yaw_rate_lag_s=0.2, velocity_lag_s=tau_v), 30.0)
     assert abs(found - tau_v) <= max(0.1 * tau_v, 0.02), found
+    assert _fly.integral_1_s == 0.0  # a first-order loop has no integral
+
+
+def test_px4_velocity_pid_is_identified_as_a_lag_and_an_integral() -> None:
+    """PX4's loop (P 1.8, I 0.4, D 0.2 and a 0.1 s tilt lag) is a lag (1 + D) / P = 0.67 s with an
+    integral over P / I = 4.5 s: the grid's 4 s (the nearest) or 8 s, never none."""
+    _, found = _fly(PlantParams(model="px4", yaw_rate_lag_s=0.1), 40.0, lead_s=0.0)
+    assert 0.6 <= found <= 0.85, found
+    assert _fly.integral_1_s in (0.125, 0.25), _fly.integral_1_s
+
+
+def test_the_transition_is_the_exact_step_of_the_loop() -> None:
+    """Each candidate's (v - s, z) over a period against a fine Euler integration of its ODE."""
+    dt = 0.02
+    phi = velocity_ident.transition(dt)[..., 0]
+    for k in range(len(velocity_ident.TAU_K)):
+        a = 1.0 / max(velocity_ident.TAU_K[k], velocity_ident.TAU_FLOOR_S)
+        c = velocity_ident.RATE_K[k]
+        fine = np.linalg.matrix_power(np.eye(2) + np.array([[-a, a], [-c, 0.0]]) * (dt / 20000), 20000)
+        assert np.abs(fine - phi[:, :, k]).max() < 1e-4, k
 
 
 def test_no_excitation_keeps_the_prior() -> None:

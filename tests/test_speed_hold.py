@@ -12,7 +12,7 @@ import math
 import numpy as np
 import pytest
 
-from companion.core.setpoint import body_velocity, speed_trim
+from companion.core.setpoint import body_velocity, slow_acceleration, speed_trim, world_to_body
 from sitl.plant import Plant, PlantParams
 
 DT = 0.02  # the companion's period
@@ -69,3 +69,40 @@ def test_a_jerk_limit_is_there_when_asked_for() -> None:
     for _ in range(100):  # 0.1 s
         plant.step_frame(1e-3, np.array([5.0]), np.zeros(1), np.zeros(1))
     assert float(plant.c1[0]) == pytest.approx(0.8, rel=0.02)  # 8 m/s^3 for 0.1 s
+
+
+def _led_turn(integral_1_s: float, seconds: float = 12.0, rate: float = 0.45, lead_s: float = 0.67):
+    """The px4 vehicle told "forward 1 m/s, yaw rate ``rate``", led by the inverse of its PID
+    (``setpoint.slow_acceleration``: ``integral_1_s`` = 0 is the plain lead), no trim: its speeds
+    and its sideslip (course minus nose) [rad]."""
+    plant = Plant(PlantParams(model="px4"), [0.0], [0.0], [0.0], 1.0)
+    slow = (np.zeros(1), np.zeros(1))
+    speeds, slips = [], []
+    for _ in range(int(seconds / DT)):
+        w = plant.rate.copy()
+        slow = slow_acceleration(slow, np.ones(1), w, plant.yaw, DT, np.array([integral_1_s]))
+        fwd, left = body_velocity(np.ones(1), w, lead_s, *world_to_body(*slow, plant.yaw))
+        for _ in range(SUB):
+            plant.step(DT / SUB, fwd, left, np.array([rate]))
+        speeds.append(float(np.hypot(plant.v1, plant.v2)[0]))
+        slips.append(float(np.angle(np.exp(1j * (plant.course_rad() - plant.yaw))[0])))
+    return np.array(speeds), np.array(slips)
+
+
+def test_the_lead_that_inverts_the_pid_keeps_speed_and_course_on_the_nose() -> None:
+    """PX4's PID is a lag tau = (1 + D) / P and an integral over tau_i = P / I: the plain lead of
+    tau gives the turn's acceleration twice (lead and integral) and the speed climbs; the lead on
+    the high-passed acceleration (1 / G(s) = 1 + tau s * tau_i s / (tau_i s + 1)) does not, and
+    the course keeps to the nose after the turn's first second."""
+    plain, _ = _led_turn(0.0)
+    inverse, slip = _led_turn(0.4 / 1.8)
+    late = slice(-int(6.0 / DT), None)
+    assert plain[late].mean() > 1.06  # the double count
+    assert abs(inverse[late].mean() - 1.0) < 0.03
+    assert np.abs(slip[int(1.0 / DT) :]).max() < 0.03  # rad, from 1 s into the turn on
+
+
+def test_with_no_integral_the_lead_is_the_plain_one() -> None:
+    slow = slow_acceleration((0.0, 0.0), 1.0, 0.5, 0.3, DT, 0.0)
+    assert slow == (0.0, 0.0)
+    assert body_velocity(1.0, 0.5, 0.2, *world_to_body(*slow, 0.3)) == pytest.approx((1.0, 0.1))

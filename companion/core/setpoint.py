@@ -1,25 +1,33 @@
 """Setpoint shaping: the body-frame velocity that makes a multicopter's *course* follow its nose.
 
 A multicopter told "forward v, yaw rate omega" turns its nose at omega; its velocity vector
-follows the nose only through the autopilot's velocity loop (PX4: a PID of about 1 /
-MPC_XY_VEL_P_ACC = 0.56 s; a first-order lag tau_v in the simple model), so the course lags
-the nose and the speed drops in a turn. The law wants a unicycle: speed v along the course,
-course rate omega. With the loop's time constant ``lead_s`` known, adding ``lead_s`` times the
-acceleration the *nose* asks for (omega_nose x v, to the left for omega_nose > 0) gives it:
+follows the nose only through the autopilot's velocity loop, so the course lags the nose and
+the speed changes in a turn. The law wants a unicycle: speed v along the course, course rate
+omega. The setpoint that gives it is the desired velocity passed through the inverse of the
+loop. PX4's loop is a PID (:mod:`companion.core.velocity_ident` has its response G(s), a lag
+``lead_s`` = tau and an integral time tau_i), whose inverse is
 
-    forward = v,   left = lead_s * omega_nose * v     (body frame of the nose, ENU sense)
+    1 / G(s) = 1 + tau s * tau_i s / (tau_i s + 1)
 
-A first-order loop then keeps the velocity on the nose at speed v, in the turn and in the
-transients: the course responds to the command exactly as the nose does (the yaw-rate loop),
-one first-order response the identification (:mod:`companion.core.ident`) fits. omega_nose is
-the nose's *measured* yaw rate (the gyro; the law's model of it where there is none), not the
-command: led by the command, the course would run ahead of the nose in every change of turn
-and then fall back, a response no single lag fits (measured: lags of 0.0-0.17 s identified for
-a 0.2 s yaw loop, 0.12 s arrival spreads). Led by the law's *model* of the nose, the lead
-follows the identified lag, which the lead itself shortens: a fixed point below the true yaw
-lag (0.23 s identified for a 0.35 s yaw loop in SITL).
-With ``lead_s`` = 0 it is the plain command; a wrong ``lead_s`` leaves a residual lag, which
-the identification measures and the law compensates.
+a lead of tau on the *high-passed* acceleration: the acceleration the nose asks for (omega_nose
+x v, to the left for omega_nose > 0) less its low-pass over tau_i, which is what the loop's
+integral already supplies in a sustained turn. In the body frame of the nose (ENU sense):
+
+    forward = v - tau a_slow_fwd,   left = tau (omega_nose v - a_slow_left)
+
+With no integral (tau_i infinite: a first-order loop) a_slow is 0 and this is the plain lead
+``left = tau omega_nose v``, which keeps a first-order loop's velocity on the nose at speed v.
+Led that way, PX4's PID got the turn's acceleration twice, from the lead and from its integral:
++10-15 % of speed after a few seconds of turning and a course that crept on for seconds after
+the turn (a slow mode at 1 / tau_i), a response no lag fits; its UAVs missed the 1 cm disc and
+looped (sim1_group4: 1 of 5 arrived). omega_nose is the nose's *measured* yaw rate (the gyro;
+the law's model of it where there is none), not the command: led by the command, the course
+would run ahead of the nose in every change of turn and then fall back, a response no single
+lag fits (measured: lags of 0.0-0.17 s identified for a 0.2 s yaw loop, 0.12 s arrival
+spreads). Led by the law's *model* of the nose, the lead follows the identified lag, which the
+lead itself shortens: a fixed point below the true yaw lag (0.23 s identified for a 0.35 s yaw
+loop in SITL). With ``lead_s`` = 0 it is the plain command; a wrong ``lead_s`` leaves a residual
+lag, which the identification measures and the law compensates.
 
 *The speed is measured, not assumed.* The law is a Dubins car: its times are lengths over the
 mission's speed v. A multicopter told "forward v" does not fly v: PX4's velocity PID carries
@@ -44,9 +52,35 @@ import numpy as np
 from companion.core.xp import namespace
 
 
-def body_velocity(speed_m_s: Any, nose_rate_rad_s: Any, lead_s: Any) -> tuple[Any, Any]:
-    """(forward, left) body velocity [m/s] for the nose's measured yaw rate (ENU, counter-clockwise)."""
-    return speed_m_s + 0.0 * nose_rate_rad_s, lead_s * nose_rate_rad_s * speed_m_s
+def body_velocity(
+    speed_m_s: Any, nose_rate_rad_s: Any, lead_s: Any, slow_fwd_m_s2: Any = 0.0, slow_left_m_s2: Any = 0.0
+) -> tuple[Any, Any]:
+    """(forward, left) body velocity [m/s] for the nose's measured yaw rate (ENU, counter-clockwise),
+    less the lead of the slow acceleration the loop's integral supplies (body frame, m/s^2)."""
+    return speed_m_s - lead_s * slow_fwd_m_s2, lead_s * (nose_rate_rad_s * speed_m_s - slow_left_m_s2)
+
+
+def slow_acceleration(
+    slow_m_s2: tuple[Any, Any], speed_m_s: Any, nose_rate_rad_s: Any, yaw_rad: Any, dt_s: float, integral_1_s: Any
+) -> tuple[Any, Any]:
+    """The world-frame low-pass (time constant 1 / ``integral_1_s``) of the acceleration the nose
+    asks for, after one period ``dt_s``: the part of the turn the velocity loop's integral supplies.
+
+    ``slow_m_s2`` is its value a period ago; 0 for a loop with no integral (``integral_1_s`` = 0).
+    Any frame whose yaw turns from its first axis towards its second (ENU here).
+    """
+    xp = np if isinstance(yaw_rad, np.ndarray) or isinstance(integral_1_s, np.ndarray) else math
+    acc = speed_m_s * nose_rate_rad_s
+    k = 1.0 - xp.exp(-dt_s * integral_1_s)
+    s1, s2 = slow_m_s2
+    return s1 + (-acc * xp.sin(yaw_rad) - s1) * k, s2 + (acc * xp.cos(yaw_rad) - s2) * k
+
+
+def world_to_body(v1: Any, v2: Any, yaw_rad: Any) -> tuple[Any, Any]:
+    """A world-frame vector as (forward, left) of the nose at ``yaw_rad`` (the inverse of :func:`body_to_world`)."""
+    xp = np if isinstance(yaw_rad, np.ndarray) else math
+    c, s = xp.cos(yaw_rad), xp.sin(yaw_rad)
+    return v1 * c + v2 * s, -v1 * s + v2 * c
 
 
 def body_to_world(fwd_m_s: Any, left_m_s: Any, yaw_rad: Any) -> tuple[Any, Any]:

@@ -19,6 +19,7 @@ order (ENU, SI; clocks named: ``_epoch_s`` is the team's synchronised wall clock
 ``time_to_deadline_s``   the team deadline (the larger of the two) minus now
 ``omega_rad_s``          the commanded yaw rate
 ``lag_s``, ``dead_s``, ``velocity_lag_s``  the identified course lag and dead time, velocity-loop lag
+``velocity_integral_1_s``  ... and 1 / the velocity loop's integral time (0: none, a first-order loop)
 ``sp_*_m_s``             the body-velocity setpoint (forward, left, down)
 ``tick_period_s``, ``pose_age_s``, ``pose_to_setpoint_s``  the setpoint path's timing
 ``event_code``, ``event``  event rows only: a code of :data:`EVENT_CODES` and the text
@@ -64,6 +65,7 @@ COLUMNS = [
     "lag_s",
     "dead_s",
     "velocity_lag_s",
+    "velocity_integral_1_s",
     "sp_forward_m_s",
     "sp_left_m_s",
     "sp_down_m_s",
@@ -149,6 +151,7 @@ class FlightLog:
         lag_s=float("nan"),
         velocity_lag_s=float("nan"),
         dead_s=float("nan"),
+        velocity_integral_1_s=float("nan"),
     ):
         xt, yt, v, wbar = self.target
         _, phi = heading_to_target(pose.x_m, pose.y_m, pose.theta_rad, xt, yt)
@@ -180,6 +183,7 @@ class FlightLog:
                 _num(lag_s, 4),
                 _num(dead_s, 4),
                 _num(velocity_lag_s, 4),
+                _num(velocity_integral_1_s, 4),
                 f"{fwd:.3f}",
                 f"{left:.3f}",
                 f"{down:.3f}",
