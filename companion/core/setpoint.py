@@ -69,7 +69,7 @@ def slow_acceleration(
     ``slow_m_s2`` is its value a period ago; 0 for a loop with no integral (``integral_1_s`` = 0).
     Any frame whose yaw turns from its first axis towards its second (ENU here).
     """
-    xp = np if isinstance(yaw_rad, np.ndarray) or isinstance(integral_1_s, np.ndarray) else math
+    xp = namespace(yaw_rad, integral_1_s, nose_rate_rad_s)
     acc = speed_m_s * nose_rate_rad_s
     k = 1.0 - xp.exp(-dt_s * integral_1_s)
     s1, s2 = slow_m_s2
@@ -77,10 +77,8 @@ def slow_acceleration(
 
 
 def world_to_body(v1: Any, v2: Any, yaw_rad: Any) -> tuple[Any, Any]:
-    """A world-frame vector as (forward, left) of the nose at ``yaw_rad`` (the inverse of :func:`body_to_world`)."""
-    xp = np if isinstance(yaw_rad, np.ndarray) else math
-    c, s = xp.cos(yaw_rad), xp.sin(yaw_rad)
-    return v1 * c + v2 * s, -v1 * s + v2 * c
+    """A world-frame vector as (forward, left) of the nose at ``yaw_rad``: :func:`body_to_world` turned back."""
+    return body_to_world(v1, v2, -yaw_rad)
 
 
 def body_to_world(fwd_m_s: Any, left_m_s: Any, yaw_rad: Any) -> tuple[Any, Any]:
