@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import os
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
@@ -140,3 +141,19 @@ def test_a_companion_whose_loop_ticks_late_and_unevenly_still_arrives(name: str)
     assert s["arrived"] == s["n"] and s["left_arena"] == 0, s
     assert s["spread_s"] <= 0.1, s
     assert s["ratio"] <= 1.15, s
+
+
+def test_setpoints_that_arrive_late_are_no_evidence_of_an_integral(tmp_path: Path) -> None:
+    """A first-order velocity loop whose setpoints arrive 0-30 ms after their pose (a loaded
+    companion, as in SITL). Over the first 1.5 s of turning the bank's 8 s integral fitted up to
+    2.7 times better than none; believed, its lead slowed the team by 1 % and the trim sped it up
+    after: sim1_group4's leader arrived 0.047 s early on its last arc (spread 0.047 s, 0.0003 s
+    without the latency). The integral is believed only after enough turning to tell."""
+    s = run(
+        load(CONFIGS / "sitl" / "sim1_group4.toml", ["plant.loop_latency_s=0.03"]), record=False, logs_dir=tmp_path
+    ).summary
+    assert s["arrived"] == s["n"], s
+    for log in sorted(tmp_path.glob("uav*.csv")):
+        column = [row["velocity_integral_1_s"] for row in csv.DictReader(log.open()) if row["velocity_integral_1_s"]]
+        assert column and {float(x) for x in column} == {0.0}, (log.name, sorted(set(column)))
+    assert s["spread_s"] <= 0.02, s

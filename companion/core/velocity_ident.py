@@ -64,6 +64,7 @@ class VelocityIdentConfig:
     excitation_m_s: float = 2e-3  # candidates disagreeing by less than this teach nothing
     pull_s: float = 1.0  # each candidate is pulled towards the measured velocity with this time constant
     min_evidence: int = 8  # the prior stands until this many excited periods
+    integral_evidence: int = 100  # ... and "no integral" until this many (see _estimate)
 
 
 @dataclass
@@ -184,16 +185,27 @@ def update(
 
 def _estimate(cost: np.ndarray, evidence: np.ndarray, cfg: VelocityIdentConfig) -> tuple[np.ndarray, np.ndarray]:
     """(N,) x 2: the least penalised candidate of each UAV's cost (K, N), its lag refined within
-    its integral time's row of the grid."""
+    its integral time's row of the grid.
+
+    An integral is believed only after ``integral_evidence`` excited periods. Over the first
+    second or two of turning every candidate with the right short lag fits about alike, and a
+    first-order loop whose setpoints arrive late (a loaded companion: 0-30 ms) fitted an 8 s
+    integral up to 2.7 times better than no integral there (kinematic, sim1_group4), then 10-100
+    times worse once the turn went on; the lead that inverts the spurious integral slowed the
+    UAVs by 1 % and the trim that followed sped them up by 1.5 %: the team's leader, on its last
+    arc, arrived 0.05 s early. PX4's PID fits its integral 5-20 times better from 1-2 s of
+    turning on (the ``px4`` plant, the six paper scenarios)."""
     eps = 0.05
     penalty = np.log((TAU_K + eps) / (cfg.prior_lag_s + eps)) ** 2
-    penalty += ((RATE_K - cfg.prior_integral_1_s) / INTEGRAL_RATES_1_S[-1]) ** 2  # (a fast loop: all rows alike)
+    penalty += ((RATE_K - cfg.prior_integral_1_s) / INTEGRAL_RATES_1_S[1]) ** 2  # an integral needs clear evidence
     penalty = penalty.astype(DTYPE)
     j = (cfg.prior_weight * cost.min(axis=0)) * penalty[:, None]
     j += cost
     n = cost.shape[1]
     by_rate = j.reshape(len(INTEGRAL_RATES_1_S), N_FIRST, n)
-    row = by_rate.min(axis=1).argmin(axis=0)  # (the first least on a tie, as a flat argmin: no integral first)
+    best = by_rate.min(axis=1)  # (rates, N)
+    best[1:, evidence < cfg.integral_evidence] = np.inf
+    row = best.argmin(axis=0)  # (the first least on a tie, as a flat argmin: no integral first)
     rows = by_rate[row, :, np.arange(n)]  # (N, taus) the winning integral time's row
     vertex = refine_on_grid(TAUS, rows, rows.argmin(axis=1))
     young = evidence < cfg.min_evidence
