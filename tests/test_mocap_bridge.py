@@ -169,9 +169,9 @@ def test_companion_mocap_mock_publishes_signed_poses_on_each_uavs_key(tmp_path: 
         arrivals: list[tuple[float, int]] = []
 
         def on(k: str, d: bytes) -> None:
-            uid = protocol.decode_mocap(d, k)[0].uav_id
-            arrivals.append((time.monotonic(), uid))
-            sources[uid]._on_sample(k, d)
+            pose = protocol.decode_mocap(d, k)[0]
+            arrivals.append((time.monotonic(), pose.uav_id, pose.seq))
+            sources[pose.uav_id]._on_sample(k, d)
 
         sub = subscribe_to_loop(session, protocol.key(cfg.mission.name, "mocap", "*"), loop, on)
         await asyncio.sleep(4.5)
@@ -191,9 +191,13 @@ def test_companion_mocap_mock_publishes_signed_poses_on_each_uavs_key(tmp_path: 
         assert (p.x_m, p.y_m, p.z_m) == pytest.approx((c * x - s * y, s * x + c * y, z), abs=1e-5)
         assert math.remainder(p.theta_rad - yaw, math.tau) == pytest.approx(0.0, abs=1e-5)
     for uid in (1, 2):
-        times = [t for t, i in arrivals if i == uid and t > arrivals[0][0] + 1.0]
-        rate = (len(times) - 1) / (times[-1] - times[0])
-        assert 70 <= rate <= 110, rate  # the mock system's ~100 frames a second, every one published
+        heard = [(t, q) for t, i, q in arrivals if i == uid and t > arrivals[0][0] + 1.0]
+        seqs = [q for _, q in heard]
+        # Every pose the bridge published reached the reader, in order (how many frames a second
+        # the mock system makes is the host's: 70 on a slow CI host, ~100 on a quiet one) ...
+        assert len(seqs) > 10 and seqs == list(range(seqs[0], seqs[0] + len(seqs))), seqs[:20]
+        # ... and never faster than the system's ~100 frames a second
+        assert (len(heard) - 1) / (heard[-1][0] - heard[0][0]) <= 110
     assert "mocap: uav1 'uav1'" in out and "Hz age" in out  # the status line
 
 
