@@ -2,7 +2,13 @@
 
 Keeps the newest sample only; its age counts from the measurement stamp (wall clock,
 synchronised), not from its arrival, so mocap latency is part of the pose age. The velocity
-(for course steering) is the smoothed difference of successive samples' stamps. Optionally
+(for course steering and the speed hold) is the difference over ``VELOCITY_BASELINE_S`` of
+samples, not of successive ones: a sample's position is not exactly of its stamp (SITL: the
+fake's last physics step, 0-10 ms before; a real system: the network's arrival jitter), and over
+10 ms that is noise of the order of the displacement itself, which a ratio turns into bias: the
+speed read 5-10 % high, the speed hold slowed the vehicle by as much, and a UAV 10 % slower than
+it believed arrived 0.2 s late or ratcheted its team's deadline (CI, SITL on mocap). Over 0.1 s
+the same jitter is a 0.3 % effect. Optionally
 forwards each pose to PX4 as VISION_POSITION_ESTIMATE (MAVSDK mocap plugin) at most
 ``forward_hz`` times a second, as EKF2 wants for flight on mocap.
 
@@ -17,13 +23,16 @@ from __future__ import annotations
 import asyncio
 import math
 import time
-from collections import Counter
+from collections import Counter, deque
 from concurrent.futures import ThreadPoolExecutor
 
 from companion import auth, clock, protocol
 from companion.core.frames import enu_to_ned, yaw_enu_to_ned
 from companion.io.autopilot import Pose
 from companion.io.zenoh_link import subscribe_to_loop
+
+VELOCITY_BASELINE_S = 0.1  # the velocity is the displacement over this long (see the module docstring)
+MAX_GAP_S = 0.25  # samples further apart than this start the velocity again
 
 
 class MocapSource:
@@ -42,7 +51,7 @@ class MocapSource:
         self.last_seq = -1
         self.last_boot: str | None = None
         self.last_stamp_s = -math.inf
-        self._prev: protocol.MocapPose | None = None
+        self._past: deque[protocol.MocapPose] = deque()  # the samples of the last baseline, oldest first
         self._v = (0.0, 0.0)
         self.rejected: Counter = Counter()
         self.forwarded = 0
@@ -88,15 +97,22 @@ class MocapSource:
             self._fwd_next = time.monotonic() + self._fwd_period
             self._pool.submit(self._forward, p)
 
-    def _velocity(self, p: protocol.MocapPose, tau_s: float = 0.03) -> tuple[float, float]:
-        """ENU velocity from successive samples, first-order smoothed; reset after a gap."""
-        q, self._prev = self._prev, p
-        dt = p.stamp_s - q.stamp_s if q is not None else 0.0
-        if q is None or not 1e-3 <= dt <= 0.25:
-            return (0.0, 0.0) if q is None or dt > 0.25 else self._v
-        a = dt / (dt + tau_s)
-        vx, vy = (p.x_m - q.x_m) / dt, (p.y_m - q.y_m) / dt
-        return self._v[0] + a * (vx - self._v[0]), self._v[1] + a * (vy - self._v[1])
+    def _velocity(self, p: protocol.MocapPose) -> tuple[float, float]:
+        """ENU velocity: the displacement from the newest sample at least a baseline older; from
+        the oldest one while the stream is younger than that; reset after a gap."""
+        past = self._past
+        if past and p.stamp_s - past[-1].stamp_s < 1e-3:
+            return self._v  # (the same instant again: nothing new to difference)
+        if past and p.stamp_s - past[-1].stamp_s > MAX_GAP_S:
+            past.clear()  # a gap: start again
+        past.append(p)
+        while len(past) > 2 and p.stamp_s - past[1].stamp_s >= VELOCITY_BASELINE_S:
+            past.popleft()
+        q = past[0]
+        dt = p.stamp_s - q.stamp_s
+        if dt < 1e-3:
+            return 0.0, 0.0
+        return (p.x_m - q.x_m) / dt, (p.y_m - q.y_m) / dt
 
     def _forward(self, p: protocol.MocapPose) -> None:
         from mavsdk.plugins.mocap import AngleBody, Covariance, PositionBody, VisionPositionEstimate
