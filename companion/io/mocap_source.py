@@ -108,10 +108,10 @@ class MocapSource:
         past.append(p)
         while len(past) > 2 and p.stamp_s - past[1].stamp_s >= VELOCITY_BASELINE_S:
             past.popleft()
-        q = past[0]
-        dt = p.stamp_s - q.stamp_s
-        if dt < 1e-3:
+        if len(past) < 2:
             return 0.0, 0.0
+        q = past[0]  # (at least 1 ms older: equal stamps are not appended)
+        dt = p.stamp_s - q.stamp_s
         return (p.x_m - q.x_m) / dt, (p.y_m - q.y_m) / dt
 
     def _forward(self, p: protocol.MocapPose) -> None:
