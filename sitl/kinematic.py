@@ -77,12 +77,16 @@ class _Network:
         self.val = np.full(e, -np.inf)
         self.stamp = np.full(e, -np.inf)
         self.received = np.full(e, -np.inf)
+        self.busy = [False] * self.slots  # a slot some message lands in
         self.rng = rng
         self.sent = 0
         self.lost = 0
 
     def deliver(self, step_i: int, now_s: float) -> None:
         s = step_i % self.slots
+        if not self.busy[s]:  # nothing lands in this step's slot (most steps: messages leave at ticks)
+            return
+        self.busy[s] = False
         fresh = self.buf_stamp[s] > self.stamp
         if np.count_nonzero(fresh):  # (ndarray.any costs 3x on a few links; this runs every step)
             self.val[fresh] = self.buf_val[s, fresh]
@@ -111,6 +115,8 @@ class _Network:
         slot, idx = slot[newer], idx[newer]
         self.buf_val[slot, idx] = values[self.src[idx]]
         self.buf_stamp[slot, idx] = now_s
+        for q in np.unique(slot).tolist():
+            self.busy[q] = True
 
     def neighbour_max(self, n: int, now_s: float) -> np.ndarray:
         return consensus.edge_max(np.full(n, -np.inf), self.dst, self.val, self.received, now_s, self.timeout_s)
@@ -488,25 +494,65 @@ class Separation:
     ``2 * safe_m`` are found (``close_pairs``: strips and a sweep) only when some UAV has moved more than
     ``safe_m / 2`` since the last search; a pair left out was more than ``2 * safe_m`` apart
     then and, each having moved less than ``safe_m / 2``, is still more than ``safe_m`` apart.
-    Between searches only the listed pairs are measured, in numpy. (Searching every step and
-    keeping the pairs in a dict took 5 of the 6 s of a 1,000-UAV second.) The minimum is exact
-    whenever some pair is within ``2 * safe_m``; when none is, it is the minimum at the searches.
+    Between searches only the listed pairs are measured, in numpy, and each listed pair's
+    closest approach is kept beside the list; it joins the table of touching pairs (``keys``,
+    ``best``) when the list is searched again or read. (Searching every step and keeping the
+    pairs in a dict took 5 of the 6 s of a 1,000-UAV second; merging every step's touching pairs
+    into the sorted table took a quarter of a 50-UAV Sim-2 run, whose UAVs fly through each other.)
+    The minimum is exact whenever some pair is within ``2 * safe_m``; when none is, it is the
+    minimum at the searches.
     """
 
     safe_m: float  # 2 r_c
     min_m: float = math.inf
-    keys: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # i * N + j, sorted
-    best: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))  # per key: d, t, x_i, y_i, x_j, y_j
+    _keys: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))  # i * N + j, sorted (merged)
+    _best: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))  # per key: d, t, x_i, y_i, x_j, y_j
     _ci: np.ndarray | None = None  # the listed pairs (i < j) and where everyone stood when listed
     _cj: np.ndarray | None = None
     _at: tuple[np.ndarray, np.ndarray] | None = None
+    _n: int = 0
+    _list_d: np.ndarray = field(default_factory=lambda: np.zeros(0))  # per listed pair: its closest (inf: not touched)
+    _list_row: np.ndarray = field(default_factory=lambda: np.zeros((0, 6)))  # ... and its row as in ``best``
+
+    @property
+    def keys(self) -> np.ndarray:
+        self._merge()
+        return self._keys
+
+    @property
+    def best(self) -> np.ndarray:
+        self._merge()
+        return self._best
 
     @property
     def pairs(self) -> int:
         """How many pairs came closer than 2 r_c."""
         return len(self.keys)
 
+    def _merge(self) -> None:
+        """The listed pairs' closest approaches into the table (each pair's closest; the first on a tie)."""
+        touched = np.isfinite(self._list_d)
+        if not np.count_nonzero(touched):
+            return
+        k = self._ci[touched].astype(np.int64) * self._n + self._cj[touched]
+        rows = self._list_row[touched]
+        self._list_d = np.full(len(self._list_d), np.inf)
+        if len(self._keys):
+            pos = np.searchsorted(self._keys, k)
+            known = self._keys[np.minimum(pos, len(self._keys) - 1)] == k
+        else:
+            pos, known = np.zeros(k.shape, np.int64), np.zeros(k.shape, bool)
+        closer = known.copy()
+        closer[known] = rows[known, 0] < self._best[pos[known], 0]
+        self._best[pos[closer]] = rows[closer]
+        new = ~known
+        if new.any():
+            keys = np.concatenate([self._keys, k[new]])
+            order = np.argsort(keys, kind="stable")
+            self._keys, self._best = keys[order], np.concatenate([self._best, rows[new]])[order]
+
     def _list(self, x: np.ndarray, y: np.ndarray) -> None:
+        self._merge()
         n, reach = len(x), 2.0 * self.safe_m
         if n <= FULL_PAIRS_N:
             iu, ju = np.triu_indices(n, 1)
@@ -522,6 +568,9 @@ class Separation:
             if dd.size:
                 self.min_m = min(self.min_m, float(dd.min()))
         self._at = (x.copy(), y.copy())
+        self._n = n
+        self._list_d = np.full(len(self._ci), np.inf)
+        self._list_row = np.zeros((len(self._ci), 6))
 
     def update(self, t: float, x: np.ndarray, y: np.ndarray) -> None:
         n = len(x)
@@ -536,25 +585,15 @@ class Separation:
             return
         d = np.hypot(x[i] - x[j], y[i] - y[j])
         self.min_m = min(self.min_m, float(d.min()))
-        close = d < self.safe_m
-        if not close.any():
+        closer = d < np.minimum(self._list_d, self.safe_m)  # touching, and closer than this pair was
+        if not np.count_nonzero(closer):
             return
-        i, j, dist = i[close], j[close], d[close]
-        k = i.astype(np.int64) * n + j
-        rows = np.column_stack([dist, np.full(dist.shape, t), x[i], y[i], x[j], y[j]])
-        if len(self.keys):
-            pos = np.searchsorted(self.keys, k)
-            known = self.keys[np.minimum(pos, len(self.keys) - 1)] == k
-        else:
-            pos, known = np.zeros(k.shape, np.int64), np.zeros(k.shape, bool)
-        closer = known.copy()
-        closer[known] = dist[known] < self.best[pos[known], 0]
-        self.best[pos[closer]] = rows[closer]
-        new = ~known
-        if new.any():
-            keys = np.concatenate([self.keys, k[new]])
-            order = np.argsort(keys, kind="stable")
-            self.keys, self.best = keys[order], np.concatenate([self.best, rows[new]])[order]
+        q = np.nonzero(closer)[0]
+        iq, jq = i[q], j[q]
+        self._list_d[q] = d[q]
+        row = self._list_row
+        row[q, 0], row[q, 1] = d[q], t
+        row[q, 2], row[q, 3], row[q, 4], row[q, 5] = x[iq], y[iq], x[jq], y[jq]
 
     def summary(self, n: int) -> dict:
         """The figures, with the 50 closest pairs (``n``: the team size the keys were made with)."""
