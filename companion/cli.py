@@ -331,7 +331,7 @@ def _replay(args: argparse.Namespace) -> int:
     if args.list:
         return cmd_list(args)
     configs = [resolve_config(c, prefer="sitl/") for c in args.configs] or [resolve_config(None, REPLAY_MISSION)]
-    rows, rc = [], 0
+    rows, rc, failed = [], 0, []
     for config in configs:
         name = Path(config).stem
         out = Path(args.out) / name
@@ -350,13 +350,15 @@ def _replay(args: argparse.Namespace) -> int:
                     port_offset=args.port_offset,
                     connect=args.zenoh_connect,
                 )
-            except ReplayError as exc:
+            except ReplayError as exc:  # this mission's evidence is written; the others still fly
                 view.close()
                 print(f"companion replay: {name}: FAILED: {exc}", file=sys.stderr)
                 print(f"  report: {out / 'report.md'} (plots and summary.json beside it)", file=sys.stderr)
                 if args.json and exc.evidence is not None:
                     print(json.dumps(exc.evidence))
-                return 1
+                failed.append(name)
+                rc = 1
+                continue
             finally:
                 view.close()
         rows.append(s)
@@ -379,6 +381,9 @@ def _replay(args: argparse.Namespace) -> int:
                 f"{s['mission']:<20}  {s['engine']:<9}  {s['arrived']}/{s['n']:<5}  {_fmt(s['ratio'], 3):>6}"
                 f"  {_fmt(s['spread_s'], 4):>8}  {s['ok']}"
             )
+    if len(configs) > 1 and (failed or rc):
+        bad = failed + [s["mission"] for s in rows if not s["ok"]]
+        print(f"companion replay: {len(bad)} of {len(configs)} missions failed: {', '.join(bad)}", file=sys.stderr)
     return rc
 
 

@@ -187,3 +187,14 @@ def test_shipped_missions_are_listed_and_found_by_name() -> None:
     assert by_name.returncode == 0 and json.loads(by_name.stdout)["mission"] == "table1_set2"
     missing = companion("sim", "no_such_mission")
     assert missing.returncode == 2 and "companion sim --list" in missing.stderr
+
+
+def test_replay_of_several_missions_flies_them_all_and_names_the_failed() -> None:
+    """A failed mission does not stop the others; the last line names every one that failed."""
+    one, two = str(CONFIGS / "table1_set1.toml"), str(CONFIGS / "sim1_group3.toml")
+    p = companion("replay", one, two, "--engine", "kinematic", "--json", "--set", "sim.t_max_s=8")
+    assert p.returncode == 1
+    rows = [json.loads(line) for line in p.stdout.splitlines()]
+    assert [r["mission"] for r in rows] == ["table1_set1", "sim1_group3"]
+    assert not rows[0]["ok"] and rows[1]["ok"]  # set 1 needs 16 s; group 3 arrives in about 5 s
+    assert p.stderr.strip().splitlines()[-1] == "companion replay: 1 of 2 missions failed: table1_set1"

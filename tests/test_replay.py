@@ -38,8 +38,11 @@ def replay_json(*args: str, timeout_s: float) -> list[dict]:
         text=True,
         timeout=timeout_s,
     )
-    assert p.returncode == 0, p.stderr[-3000:]
-    return [json.loads(line) for line in p.stdout.strip().splitlines()]
+    rows = [json.loads(line) for line in p.stdout.strip().splitlines() if line.startswith("{")]
+    # which mission failed and why, before the log's tail (several missions run in one call)
+    verdicts = [f"{s.get('mission')}: ok={s.get('ok')} {s.get('cause', '')}" for s in rows]
+    assert p.returncode == 0, "\n".join(verdicts) + "\n" + p.stderr[-3000:]
+    return rows
 
 
 def test_replay_table1_set1_in_sitl(tmp_path: Path) -> None:

@@ -31,6 +31,7 @@ from collections import Counter
 from dataclasses import dataclass, field, replace
 
 from companion import auth, clock, protocol
+from companion.core import graph
 from companion.core.consensus import NeighbourTable
 from companion.io.zenoh_link import ZenohSettings, open_session, subscribe_to_loop
 
@@ -338,17 +339,7 @@ class PeerLink:
     def reachable(self) -> frozenset[int]:
         """The UAVs still alive that this one can reach along the mission graph (itself included)."""
         up = (self.alive | {self.uav_id}) & set(self.team)
-        adj: dict[int, set[int]] = {u: set() for u in up}
-        for a, b in self.edges:
-            if a in up and b in up:
-                adj[a].add(b)
-                adj[b].add(a)
-        seen, todo = {self.uav_id}, [self.uav_id]
-        while todo:
-            for nxt in adj[todo.pop()] - seen:
-                seen.add(nxt)
-                todo.append(nxt)
-        return frozenset(seen)
+        return graph.reachable(self.uav_id, graph.adjacency(up, self.edges))
 
     def _check_split(self) -> None:
         part = self.reachable()

@@ -1,0 +1,69 @@
+"""From a mission to what the pure core takes: the law's, the identifiers', the avoidance filter's
+and the mocap screen's configurations. One place, used by ``companion sim`` and ``companion fly``
+alike; the plant (what the simulators fly) never enters here, only the belief."""
+
+from __future__ import annotations
+
+from dataclasses import fields
+
+from companion.config.schema import MissionConfig
+from companion.core.cbf import CbfConfig
+from companion.core.ident import IdentConfig
+from companion.core.law import LawConfig, LawTuning
+from companion.core.mocap_frame import FrameMap
+from companion.core.pose_screen import ScreenConfig
+from companion.core.velocity_ident import VelocityIdentConfig
+
+
+def law_config(cfg: MissionConfig) -> LawConfig:
+    """The law's configuration from a mission: ``[control]``'s knobs as they are, plus what the
+    mission and the belief fix. One place, used by sim and fly alike.
+
+    The lag it carries is the *belief* (``[vehicle]``, else the default), the seed of the
+    identification; the plant never enters here.
+    """
+    c = cfg.control
+    dt = 1.0 / c.rate_hz if c.rate_hz > 0 else cfg.sim.dt_s
+    return LawConfig(
+        **{f.name: getattr(c, f.name) for f in fields(LawTuning)},
+        law=c.law,
+        expect_peers=cfg.n > 1,
+        dt_s=dt,
+        yaw_lag_s=cfg.vehicle.prior_lag_s(),
+        settle_s=cfg.consensus_time_s(),
+        arrival_radius_m=cfg.mission.arrival_radius_m,
+    )
+
+
+def cbf_config(cfg: MissionConfig) -> CbfConfig:
+    """The avoidance filter's tuning from ``[avoidance]``: one place, sim and fly alike."""
+    a = cfg.avoidance
+    return CbfConfig(
+        gamma_per_s=a.gamma_per_s, margin_m=a.margin_m, range_s=a.range_s, min_lookahead_s=a.min_lookahead_s
+    )
+
+
+def velocity_ident_config(cfg: MissionConfig) -> VelocityIdentConfig:
+    """The velocity loop's identification: its period is the control period, its prior the belief."""
+    c = cfg.control
+    dt = 1.0 / c.rate_hz if c.rate_hz > 0 else cfg.sim.dt_s
+    return VelocityIdentConfig(dt_s=dt, prior_lag_s=cfg.vehicle.velocity_prior_s())
+
+
+def ident_config(cfg: MissionConfig) -> IdentConfig:
+    """The identification's settings: its period is the control period, its prior the belief."""
+    c = cfg.control
+    dt = 1.0 / c.rate_hz if c.rate_hz > 0 else cfg.sim.dt_s
+    return IdentConfig(dt_s=dt, prior_lag_s=cfg.vehicle.prior_lag_s(), prior_dead_s=cfg.vehicle.dead_time_s or 0.0)
+
+
+def frame_map(cfg: MissionConfig) -> FrameMap:
+    """Where the mocap's frame sits in the mission's, from ``[mocap]``: the bridge and SITL alike."""
+    m = cfg.mocap
+    return FrameMap(m.axes, (m.origin_x_m, m.origin_y_m, m.origin_z_m), m.yaw_offset_rad)
+
+
+def screen_config(cfg: MissionConfig, static: bool = False) -> ScreenConfig:
+    """Which mocap poses are measurements, from ``[mocap]`` (``static``: a mock's fixed bodies)."""
+    m = cfg.mocap
+    return ScreenConfig(m.max_speed_m_s, m.jump_margin_m, m.frozen_s, static)
