@@ -47,7 +47,7 @@ from companion.config import ConfigError, MissionConfig, cbf_config, ident_confi
 from companion.core import cbf, ident, velocity_ident
 from companion.core.law import LawState, Obs, hold_value, receding_cause, step
 from companion.core.metrics import pass_distance_m
-from companion.core.setpoint import body_to_world, body_velocity, slow_acceleration, speed_trim, world_to_body
+from companion.core.setpoint import body_to_world, shape
 from companion.io.autopilot import Autopilot, Pose
 from companion.io.flightlog import REJECTED_EVENT, WARNING_CODES, FlightLog, event_code
 from companion.io.keys import credentials
@@ -514,19 +514,20 @@ class Node:
             w_nose = float(lstate.omega_act) if gyro is None else gyro
             speed_now = math.hypot(pose.vx_m_s, pose.vy_m_s)  # the speed it flies, held at the one it plans on
             c = cfg.control
-            trim = speed_trim(
+            forward, left, trim, slow = shape(
                 trim,
-                speed_now,
+                slow,
                 u.speed_m_s,
+                speed_now,
+                w_nose,
+                pose.theta_rad,
                 period if elapsed_s is None else elapsed_s,
+                float(vstate.lag_s[0]),
+                float(vstate.integral_1_s[0]),
                 c.speed_hold_s,
                 c.speed_trim_max,
                 fresh and speed_now >= 0.8 * u.speed_m_s,
             )
-            speed_sp, yaw = u.speed_m_s * (1.0 + trim), pose.theta_rad
-            held_s = period if elapsed_s is None else elapsed_s
-            slow = slow_acceleration(slow, speed_sp, w_nose, yaw, held_s, float(vstate.integral_1_s[0]))
-            forward, left = body_velocity(speed_sp, w_nose, float(vstate.lag_s[0]), *world_to_body(*slow, yaw))
             if cfg.control.identify:
                 sp = body_to_world(forward, left, pose.theta_rad + 0.5 * period * w_nose)  # turned with the nose
                 vstate = velocity_ident.update(vstate, [[pose.vx_m_s, pose.vy_m_s]], [sp], vcfg, fresh, elapsed_s)

@@ -30,7 +30,7 @@ from companion.core import avoidance, cbf, consensus, ident, velocity_ident
 from companion.core.dubins import heading_to_target, path_length
 from companion.core.law import LawState, Obs, receding_cause, step
 from companion.core.metrics import close_pairs, lower_bound, spread
-from companion.core.setpoint import body_to_world, body_velocity, slow_acceleration, speed_trim, world_to_body
+from companion.core.setpoint import body_to_world, shape
 from companion.report import flags
 
 from .plant import Plant, plant_params
@@ -253,12 +253,20 @@ def run(
             # and the identified velocity lag (setpoint.body_velocity), held for the period.
             w_nose = plant.rate.copy()
             c = cfg.control
-            trim = speed_trim(
-                trim, np.hypot(plant.v1, plant.v2), v_cmd, hold_s, c.speed_hold_s, c.speed_trim_max, active
+            fwd, left, trim, slow = shape(
+                trim,
+                slow,
+                v_cmd,
+                np.hypot(plant.v1, plant.v2),
+                w_nose,
+                plant.yaw,
+                hold_s,
+                vstate.lag_s,
+                vstate.integral_1_s,
+                c.speed_hold_s,
+                c.speed_trim_max,
+                active,
             )
-            speed_sp = v_cmd * (1.0 + trim)
-            slow = slow_acceleration(slow, speed_sp, w_nose, plant.yaw, hold_s, vstate.integral_1_s)
-            fwd, left = body_velocity(speed_sp, w_nose, vstate.lag_s, *world_to_body(*slow, plant.yaw))
             fwd_held, left_held = _held(active, fwd, left)  # until the next tick, or until a UAV stops
             if latency_steps:
                 if apply_k is None:

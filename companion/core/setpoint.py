@@ -52,6 +52,35 @@ import numpy as np
 from companion.core.xp import namespace
 
 
+def shape(
+    trim: Any,
+    slow_m_s2: tuple[Any, Any],
+    speed_m_s: Any,
+    measured_speed_m_s: Any,
+    nose_rate_rad_s: Any,
+    yaw_rad: Any,
+    held_s: float,
+    lead_s: Any,
+    integral_1_s: Any,
+    speed_hold_s: float,
+    trim_max: float,
+    use: Any = True,
+) -> tuple[Any, Any, Any, tuple[Any, Any]]:
+    """One tick's body-frame velocity setpoint, as ``companion fly`` and the simulator both send it.
+
+    The three stages in order: the speed trim on the measured ground speed (:func:`speed_trim`,
+    ``use`` false keeps it), the slow acceleration the loop's integral supplies
+    (:func:`slow_acceleration`), the lead of the rest (:func:`body_velocity`), all over the
+    period ``held_s`` the last setpoint was held, at the nose's ``yaw_rad`` and measured rate.
+    Returns ``(forward, left, trim, slow)``: the setpoint [m/s] and the state for the next tick.
+    """
+    trim = speed_trim(trim, measured_speed_m_s, speed_m_s, held_s, speed_hold_s, trim_max, use)
+    speed_sp = speed_m_s * (1.0 + trim)
+    slow = slow_acceleration(slow_m_s2, speed_sp, nose_rate_rad_s, yaw_rad, held_s, integral_1_s)
+    forward, left = body_velocity(speed_sp, nose_rate_rad_s, lead_s, *world_to_body(*slow, yaw_rad))
+    return forward, left, trim, slow
+
+
 def body_velocity(
     speed_m_s: Any, nose_rate_rad_s: Any, lead_s: Any, slow_fwd_m_s2: Any = 0.0, slow_left_m_s2: Any = 0.0
 ) -> tuple[Any, Any]:
