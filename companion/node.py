@@ -172,6 +172,7 @@ class Node:
         self.avoiding_since: float | None = None  # epoch the filter took over the yaw rate (None: not now)
         self.avoid_ticks = 0  # ticks on which the filter changed the law's rate
         self.avoid_infeasible = 0  # ... and on which no rate met every constraint
+        self.velocity_gains: tuple[float, float, float] | None = None  # the autopilot's MPC_XY_VEL_*_ACC (preflight)
         self.state = State.CONNECT
         target = (self.uav.target_x_m, self.uav.target_y_m, self.uav.speed_m_s, self.uav.max_yaw_rate_rad_s)
         self.flog = (
@@ -342,6 +343,24 @@ class Node:
                 self.event(f"warning: COM_OF_LOSS_T = {loss:.1f} s (PX4 waits that long before its own failsafe)")
         except Exception as exc:  # noqa: BLE001 - a missing param is a warning, not a stop
             self.event(f"warning: cannot read COM_OF_LOSS_T ({exc})")
+        self.velocity_gains = await self._velocity_gains()
+
+    async def _velocity_gains(self) -> tuple[float, float, float] | None:
+        """The autopilot's horizontal velocity PID (``MPC_XY_VEL_P_ACC``, ``_I_ACC``, ``_D_ACC``):
+        the prior of the velocity loop's identification (core/velocity_ident.prior_from_gains).
+        None, with an event, when it does not report them or they make no loop (the default prior
+        then, identified in flight)."""
+        try:
+            gains = tuple([await self.ap.param.get_param_float(f"MPC_XY_VEL_{k}_ACC") for k in ("P", "I", "D")])
+            lag, rate = velocity_ident.prior_from_gains(*gains)
+        except Exception as exc:  # noqa: BLE001 - not a PX4, or an older one: identify from the default
+            self.event(f"velocity loop: no gains from the autopilot ({exc}); identified from the default prior")
+            return None
+        self.event(
+            f"velocity loop: the autopilot's gains P {gains[0]:g}, I {gains[1]:g}, D {gains[2]:g}:"
+            f" prior lag {lag:.3f} s, integral time {1.0 / rate if rate > 0 else float('inf'):.2f} s"
+        )
+        return gains
 
     async def _arm_and_takeoff(self) -> None:
         alt = self.o.cfg.mission.altitude_m
@@ -429,7 +448,7 @@ class Node:
         icfg = ident_config(cfg)
         istate = ident.IdentState.initial(1, icfg)
         omega_prev = 0.0  # the command held over the period that ends at this tick
-        vcfg = velocity_ident_config(cfg)  # the velocity loop, led away in the setpoint (core/setpoint.py)
+        vcfg = velocity_ident_config(cfg, self.velocity_gains)  # the velocity loop, led away in the setpoint
         vstate = velocity_ident.VelocityIdentState.initial(1, vcfg)
         next_ident_log = 5.0
         trim = 0.0  # the forward-speed trim (core/setpoint.speed_trim)

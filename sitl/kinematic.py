@@ -154,7 +154,11 @@ def run(
     lcfg = law_config(cfg)
     icfg = ident_config(cfg)
     istate = ident.IdentState.initial(n, icfg)
-    vcfg = velocity_ident_config(cfg)
+    # The autopilot's velocity PID gains, as `companion fly` reads them at preflight: a px4 plant
+    # reports its own (as PX4 and the fake PX4 flying it do); a first-order plant has none.
+    pl = cfg.plant
+    gains = (pl.vel_p_1_s, pl.vel_i_1_s2, pl.vel_d) if pl.model == "px4" else None
+    vcfg = velocity_ident_config(cfg, gains)
     vstate = velocity_ident.VelocityIdentState.initial(n, vcfg)
     state = LawState.initial(n)
     net = _Network(cfg, dt, rng)

@@ -140,6 +140,18 @@ def default_params() -> dict[str, Param]:
     }
 
 
+def velocity_pid_params(vel_p_1_s: float, vel_i_1_s2: float, vel_d: float) -> dict[str, Param]:
+    """The horizontal velocity PID's gains as PX4 names them (``mc_pos_control``
+    ``multicopter_position_control_gain_params.yaml``: MPC_XY_VEL_P_ACC, _I_ACC, _D_ACC), for a
+    fake that flies that PID (``plant.model = "px4"``). A fake flying a first-order loop has no
+    such gains to report and lists none: it must not tell the companion of a loop it does not fly."""
+    return {
+        "MPC_XY_VEL_P_ACC": Param(float(vel_p_1_s), "float"),
+        "MPC_XY_VEL_I_ACC": Param(float(vel_i_1_s2), "float"),
+        "MPC_XY_VEL_D_ACC": Param(float(vel_d), "float"),
+    }
+
+
 PARAM_TYPE_REAL32 = 9
 PARAM_TYPE_INT32 = 6
 

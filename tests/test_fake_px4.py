@@ -148,6 +148,35 @@ def test_offboard_as_px4_grants_it_and_pilot_takeover_is_reported() -> None:
     asyncio.run(main())
 
 
+@pytest.mark.parametrize("model", ["px4", "first_order"])
+def test_the_velocity_pid_gains_are_reported_only_by_a_fake_that_flies_that_pid(model: str) -> None:
+    """The companion's velocity-loop prior comes from MPC_XY_VEL_*_ACC (PX4's names). A fake flying
+    PX4's PID reports the gains it flies; one flying a first-order loop has none and says so
+    (PARAM_ERROR, which MAVSDK reports as DOES_NOT_EXIST rather than waiting out a time-out)."""
+    from sitl.plant import PlantParams
+    from sitl.vehicle import VehicleParams
+
+    plant = PlantParams(model=model, vel_p_1_s=1.5, vel_i_1_s2=0.3, vel_d=0.1)
+
+    async def main():
+        fake = FakePX4(FakeConfig(instance=27, gcs=False, vehicle=VehicleParams(plant=plant)))
+        await fake.start()
+        m, system = await connect(27)
+        try:
+            par = ParamAsync(system)
+            if model == "px4":
+                got = [await par.get_param_float(f"MPC_XY_VEL_{k}_ACC") for k in "PID"]
+                assert got == [pytest.approx(1.5), pytest.approx(0.3), pytest.approx(0.1)]
+            else:
+                with pytest.raises(Exception, match="DOES_NOT_EXIST"):  # PARAM_ERROR, not a time-out
+                    await par.get_param_float("MPC_XY_VEL_P_ACC")
+        finally:
+            m.destroy()
+            await fake.stop()
+
+    asyncio.run(main())
+
+
 def test_params_over_mavsdk() -> None:
     async def main():
         async with fake_and_mavsdk(22) as (fake, system):

@@ -209,3 +209,15 @@ def test_a_lost_peer_leaves_the_consensus_and_the_other_still_arrives(tmp_path: 
     ev = events(tmp_path / "uav1.csv")
     assert any("peer 2 liveliness lost" in e for e in ev)
     assert 2 not in nodes[0].peers.table.fresh(time.time())
+
+
+def test_the_velocity_loop_prior_is_the_autopilots_own_gains(tmp_path: Path) -> None:
+    """A fake flying PX4's velocity PID reports MPC_XY_VEL_*_ACC; the companion reads them at
+    preflight, starts its velocity-loop identification from them and arrives. (A first-order
+    fake reports none: the default prior, as every other test here flies.)"""
+    node, fake, rc = asyncio.run(fly_one(tmp_path, 39, extra='[plant]\nmodel = "px4"\n'))
+    assert fake.params["MPC_XY_VEL_P_ACC"].value == pytest.approx(1.8)
+    assert node.velocity_gains == (pytest.approx(1.8), pytest.approx(0.4), pytest.approx(0.2))
+    log = events(tmp_path / "uav1.csv")
+    assert any(e.startswith("velocity loop: the autopilot's gains P 1.8, I 0.4, D 0.2") for e in log), log[:12]
+    assert rc == 0 and node.result.startswith("arrived"), node.result

@@ -157,3 +157,30 @@ def test_setpoints_that_arrive_late_are_no_evidence_of_an_integral(tmp_path: Pat
         column = [row["velocity_integral_1_s"] for row in csv.DictReader(log.open()) if row["velocity_integral_1_s"]]
         assert column and {float(x) for x in column} == {0.0}, (log.name, sorted(set(column)))
     assert s["spread_s"] <= 0.02, s
+
+
+@pytest.mark.parametrize("name", ["sim1_group2", "sim1_group4"])
+def test_a_px4_vehicle_that_reports_its_velocity_gains_arrives(name: str) -> None:
+    """PX4's velocity PID, the companion told nothing but the autopilot's MPC_XY_VEL_*_ACC (as
+    `companion fly` reads them). Identified from the default prior instead, the early fits of
+    the loop wandered and the belief's changes moved the law's prediction: 2 of 5 arrived on
+    group 2 (the team deadline receded until the monitor ended it), group 4 spread 0.114 s."""
+    s = fly(name, ["plant.model=px4"])
+    assert s["ok"] and s["arrived"] == 5, s.get("cause")
+    assert s["spread_s"] <= 0.05 and s["ratio"] <= 1.10, (s["spread_s"], s["ratio"])
+
+
+def test_the_velocity_prior_is_the_autopilots_gains_unless_the_mission_says_otherwise() -> None:
+    from companion.config import velocity_ident_config
+    from companion.core.velocity_ident import prior_from_gains
+
+    assert prior_from_gains(1.8, 0.4, 0.2) == (pytest.approx(1.2 / 1.8), pytest.approx(0.4 / 1.8))
+    with pytest.raises(ValueError, match="P > 0"):
+        prior_from_gains(0.0, 0.4, 0.2)
+    cfg = load(CONFIGS / "sim1_group2.toml")
+    reported = velocity_ident_config(cfg, (1.8, 0.4, 0.2))
+    assert reported.prior_lag_s == pytest.approx(2 / 3) and reported.prior_integral_1_s == pytest.approx(2 / 9)
+    assert reported.min_evidence == round(reported.memory_s / reported.dt_s)  # it stands a whole memory
+    told = velocity_ident_config(load(CONFIGS / "sim1_group2.toml", ["vehicle.velocity_lag_s=0.3"]), (1.8, 0.4, 0.2))
+    assert told.prior_lag_s == 0.3 and told.prior_integral_1_s == 0.0  # the mission's word wins
+    assert velocity_ident_config(cfg) == velocity_ident_config(cfg, None)  # nothing reported: the default

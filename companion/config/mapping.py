@@ -12,7 +12,7 @@ from companion.core.ident import IdentConfig
 from companion.core.law import LawConfig, LawTuning
 from companion.core.mocap_frame import FrameMap
 from companion.core.pose_screen import ScreenConfig
-from companion.core.velocity_ident import VelocityIdentConfig
+from companion.core.velocity_ident import VelocityIdentConfig, prior_from_gains
 
 
 def law_config(cfg: MissionConfig) -> LawConfig:
@@ -43,10 +43,24 @@ def cbf_config(cfg: MissionConfig) -> CbfConfig:
     )
 
 
-def velocity_ident_config(cfg: MissionConfig) -> VelocityIdentConfig:
-    """The velocity loop's identification: its period is the control period, its prior the belief."""
+def velocity_ident_config(cfg: MissionConfig, gains: tuple[float, float, float] | None = None) -> VelocityIdentConfig:
+    """The velocity loop's identification: its period is the control period, its prior the belief.
+
+    ``gains``: the autopilot's own velocity PID (``MPC_XY_VEL_P_ACC``, ``_I_ACC``, ``_D_ACC``, read
+    at preflight; None: not reported) give the prior's lag and integral
+    (:func:`companion.core.velocity_ident.prior_from_gains`) unless ``[vehicle] velocity_lag_s``
+    says otherwise: what the mission states wins over what the autopilot reports.
+    """
     c = cfg.control
     dt = 1.0 / c.rate_hz if c.rate_hz > 0 else cfg.sim.dt_s
+    if gains is not None and cfg.vehicle.velocity_lag_s is None:
+        # What the autopilot reports stands until the bank holds a whole memory of its own: the
+        # early fits wander (0.68-0.84 s in the first second for PX4's 0.67), and each change of
+        # the belief moves the law's prediction (kinematic, the px4 plant, told nothing: with
+        # the 8 periods of a guessed prior Sim-1 groups 1-2 lost 2-3 UAVs; with this all arrive).
+        lag, rate = prior_from_gains(*gains)
+        memory = round(VelocityIdentConfig.memory_s / dt)
+        return VelocityIdentConfig(dt_s=dt, prior_lag_s=lag, prior_integral_1_s=rate, min_evidence=memory)
     return VelocityIdentConfig(dt_s=dt, prior_lag_s=cfg.vehicle.velocity_prior_s())
 
 

@@ -67,6 +67,21 @@ class VelocityIdentConfig:
     integral_evidence: int = 100  # ... and "no integral" until this many (see _estimate)
 
 
+def prior_from_gains(p_1_s: float, i_1_s2: float, d: float) -> tuple[float, float]:
+    """(tau [s], 1 / tau_i [1/s]) of PX4's velocity PID from its gains: tau = (1 + D) / P,
+    1 / tau_i = I / P (``MPC_XY_VEL_P_ACC``, ``_I_ACC``, ``_D_ACC``; the module docstring's G(s)).
+
+    What an autopilot reports of its own loop is the best prior there is: identified from the
+    first turns instead, the integral is not believed for the first ``integral_evidence``
+    periods and its early fits run fast (1/2 to 1/3 /s for PX4's 0.22), so the first seconds fly
+    on a lead the loop does not have. Measured (kinematic, the ``px4`` plant, told nothing): Sim-1
+    group 2 2 of 5 arrive; the lead fed these values from the first tick, 5 of 5.
+    """
+    if not (p_1_s > 0.0 and i_1_s2 >= 0.0 and d >= 0.0):
+        raise ValueError(f"velocity PID gains must be P > 0, I >= 0, D >= 0, got {p_1_s}, {i_1_s2}, {d}")
+    return (1.0 + d) / p_1_s, i_1_s2 / p_1_s
+
+
 @dataclass
 class VelocityIdentState:
     pred: np.ndarray  # (2, K, N) each candidate's predicted velocity [m/s] (NaN: not started), DTYPE
@@ -187,7 +202,9 @@ def _estimate(cost: np.ndarray, evidence: np.ndarray, cfg: VelocityIdentConfig) 
     """(N,) x 2: the least penalised candidate of each UAV's cost (K, N), its lag refined within
     its integral time's row of the grid.
 
-    An integral is believed only after ``integral_evidence`` excited periods. Over the first
+    Until ``integral_evidence`` excited periods the integral time is the prior's (none unless the
+    autopilot's gains or the mission say otherwise: :func:`prior_from_gains`), the lag refined in
+    the grid's row nearest to it; only then may the data choose another. Over the first
     second or two of turning every candidate with the right short lag fits about alike, and a
     first-order loop whose setpoints arrive late (a loaded companion: 0-30 ms) fitted an 8 s
     integral up to 2.7 times better than no integral there (kinematic, sim1_group4), then 10-100
@@ -204,12 +221,15 @@ def _estimate(cost: np.ndarray, evidence: np.ndarray, cfg: VelocityIdentConfig) 
     n = cost.shape[1]
     by_rate = j.reshape(len(INTEGRAL_RATES_1_S), N_FIRST, n)
     best = by_rate.min(axis=1)  # (rates, N)
-    best[1:, evidence < cfg.integral_evidence] = np.inf
+    grid = np.asarray(INTEGRAL_RATES_1_S)
+    prior_row = int(np.abs(grid - cfg.prior_integral_1_s).argmin())  # the row the prior's integral is nearest
+    early = evidence < cfg.integral_evidence  # the integral time stays the prior's (none, unless told)
+    best[:, early] = np.where(np.arange(len(grid))[:, None] == prior_row, best[:, early], np.inf)
     row = best.argmin(axis=0)  # (the first least on a tie, as a flat argmin: no integral first)
     rows = by_rate[row, :, np.arange(n)]  # (N, taus) the winning integral time's row
     vertex = refine_on_grid(TAUS, rows, rows.argmin(axis=1))
     young = evidence < cfg.min_evidence
-    rate = np.asarray(INTEGRAL_RATES_1_S)[row]
+    rate = np.where(early, cfg.prior_integral_1_s, grid[row])
     return np.where(young, cfg.prior_lag_s, vertex), np.where(young, cfg.prior_integral_1_s, rate)
 
 

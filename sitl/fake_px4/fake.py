@@ -55,6 +55,9 @@ class FakePX4(Link, ParamsCommands, Commander, Telemetry):
         self.rx.robust_parsing = True
         self.params = px4.default_params()
         self.params["MAV_SYS_ID"].value = cfg.sysid
+        pl = cfg.vehicle.plant
+        if pl.model == "px4":  # the velocity PID it flies, under PX4's names
+            self.params.update(px4.velocity_pid_params(pl.vel_p_1_s, pl.vel_i_1_s2, pl.vel_d))
         n, e, d = enu_to_ned(cfg.start_enu[0], cfg.start_enu[1], 0.0)
         self.vehicle = Vehicle(
             cfg.vehicle, VehicleState(n, e, d, yaw_enu_to_ned(cfg.start_enu[2])), random.Random(cfg.seed + cfg.instance)
