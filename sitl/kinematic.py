@@ -33,7 +33,7 @@ from companion.core.metrics import close_pairs, lower_bound, spread
 from companion.core.setpoint import body_to_world, shape
 from companion.report import flags
 
-from .plant import Plant, plant_params
+from .plant import Plant, plant_params, reported_velocity_gains
 
 
 @dataclass
@@ -154,11 +154,7 @@ def run(
     lcfg = law_config(cfg)
     icfg = ident_config(cfg)
     istate = ident.IdentState.initial(n, icfg)
-    # The autopilot's velocity PID gains, as `companion fly` reads them at preflight: a px4 plant
-    # reports its own (as PX4 and the fake PX4 flying it do); a first-order plant has none.
-    pl = cfg.plant
-    gains = (pl.vel_p_1_s, pl.vel_i_1_s2, pl.vel_d) if pl.model == "px4" else None
-    vcfg = velocity_ident_config(cfg, gains)
+    vcfg = velocity_ident_config(cfg, reported_velocity_gains(cfg.plant))  # as `companion fly` reads them
     vstate = velocity_ident.VelocityIdentState.initial(n, vcfg)
     state = LawState.initial(n)
     net = _Network(cfg, dt, rng)
@@ -528,12 +524,12 @@ class Separation:
 
     @property
     def keys(self) -> np.ndarray:
-        self._merge()
+        self._flush()
         return self._keys
 
     @property
     def best(self) -> np.ndarray:
-        self._merge()
+        self._flush()
         return self._best
 
     @property
@@ -541,7 +537,7 @@ class Separation:
         """How many pairs came closer than 2 r_c."""
         return len(self.keys)
 
-    def _merge(self) -> None:
+    def _flush(self) -> None:
         """The listed pairs' closest approaches into the table (each pair's closest; the first on a tie)."""
         touched = np.isfinite(self._list_d)
         if not np.count_nonzero(touched):
@@ -564,7 +560,7 @@ class Separation:
             self._keys, self._best = keys[order], np.concatenate([self._best, rows[new]])[order]
 
     def _list(self, x: np.ndarray, y: np.ndarray) -> None:
-        self._merge()
+        self._flush()
         n, reach = len(x), 2.0 * self.safe_m
         if n <= FULL_PAIRS_N:
             iu, ju = np.triu_indices(n, 1)

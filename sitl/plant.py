@@ -258,6 +258,15 @@ class _Nose:
         return self.c, self.s
 
 
+def reported_velocity_gains(pl) -> tuple[float, float, float] | None:
+    """The velocity PID gains (P, I, D) an autopilot flying this plant reports (``MPC_XY_VEL_*_ACC``):
+    a ``px4`` plant its own, a first-order one none (it has no such loop to describe). ``pl``: a
+    :class:`PlantParams` or a mission's ``[plant]`` (the same field names). The kinematic
+    simulator hands them to the companion's mapping as ``companion fly`` reads them; the fake
+    PX4 lists them as parameters."""
+    return (pl.vel_p_1_s, pl.vel_i_1_s2, pl.vel_d) if pl.model == "px4" else None
+
+
 def plant_params(pl, frame: str = "enu") -> PlantParams:
     """A mission's ``[plant]`` (:class:`companion.config.Plant`) for a simulator whose frame is ``frame``.
 

@@ -23,7 +23,7 @@ def law_config(cfg: MissionConfig) -> LawConfig:
     identification; the plant never enters here.
     """
     c = cfg.control
-    dt = 1.0 / c.rate_hz if c.rate_hz > 0 else cfg.sim.dt_s
+    dt = cfg.control_period_s
     return LawConfig(
         **{f.name: getattr(c, f.name) for f in fields(LawTuning)},
         law=c.law,
@@ -51,8 +51,7 @@ def velocity_ident_config(cfg: MissionConfig, gains: tuple[float, float, float] 
     (:func:`companion.core.velocity_ident.prior_from_gains`) unless ``[vehicle] velocity_lag_s``
     says otherwise: what the mission states wins over what the autopilot reports.
     """
-    c = cfg.control
-    dt = 1.0 / c.rate_hz if c.rate_hz > 0 else cfg.sim.dt_s
+    dt = cfg.control_period_s
     if gains is not None and cfg.vehicle.velocity_lag_s is None:
         # What the autopilot reports stands until the bank holds a whole memory of its own: the
         # early fits wander (0.68-0.84 s in the first second for PX4's 0.67), and each change of
@@ -66,8 +65,7 @@ def velocity_ident_config(cfg: MissionConfig, gains: tuple[float, float, float] 
 
 def ident_config(cfg: MissionConfig) -> IdentConfig:
     """The identification's settings: its period is the control period, its prior the belief."""
-    c = cfg.control
-    dt = 1.0 / c.rate_hz if c.rate_hz > 0 else cfg.sim.dt_s
+    dt = cfg.control_period_s
     return IdentConfig(dt_s=dt, prior_lag_s=cfg.vehicle.prior_lag_s(), prior_dead_s=cfg.vehicle.dead_time_s or 0.0)
 
 

@@ -403,10 +403,15 @@ class MissionConfig:
         named = self.comms.graph in graph.NAMED
         return graph.diameter(self.comms.graph, self.n, () if named else self.edge_list())
 
+    @property
+    def control_period_s(self) -> float:
+        """The period the law and both identifiers run at: 1 / ``control.rate_hz``, or the
+        simulator's step when the law runs every step (``rate_hz = 0``)."""
+        return 1.0 / self.control.rate_hz if self.control.rate_hz > 0 else self.sim.dt_s
+
     def consensus_time_s(self) -> float:
         """A bound on how long the max-consensus takes to reach everyone: diameter x hop time,
         a hop being the link delay and jitter plus two control periods, stretched by the loss."""
         k = self.comms
-        period = 1.0 / self.control.rate_hz if self.control.rate_hz > 0 else self.sim.dt_s
-        hop = (k.delay_s + k.jitter_s + 2.0 * period) / max(1.0 - k.loss, 0.1)
+        hop = (k.delay_s + k.jitter_s + 2.0 * self.control_period_s) / max(1.0 - k.loss, 0.1)
         return self.diameter() * hop

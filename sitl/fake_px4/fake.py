@@ -18,7 +18,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from companion.core.frames import enu_to_ned, ned_to_enu, yaw_enu_to_ned, yaw_ned_to_enu
 
 from .. import px4
-from ..plant import plant_params
+from ..plant import plant_params, reported_velocity_gains
 from ..vehicle import Setpoint, Vehicle, VehicleParams, VehicleState
 from .commander import LANDED_ON_GROUND, Commander
 from .link import Faults, Link, _Endpoint
@@ -55,9 +55,9 @@ class FakePX4(Link, ParamsCommands, Commander, Telemetry):
         self.rx.robust_parsing = True
         self.params = px4.default_params()
         self.params["MAV_SYS_ID"].value = cfg.sysid
-        pl = cfg.vehicle.plant
-        if pl.model == "px4":  # the velocity PID it flies, under PX4's names
-            self.params.update(px4.velocity_pid_params(pl.vel_p_1_s, pl.vel_i_1_s2, pl.vel_d))
+        gains = reported_velocity_gains(cfg.vehicle.plant)
+        if gains is not None:  # the velocity PID it flies, under PX4's names
+            self.params.update(px4.velocity_pid_params(*gains))
         n, e, d = enu_to_ned(cfg.start_enu[0], cfg.start_enu[1], 0.0)
         self.vehicle = Vehicle(
             cfg.vehicle, VehicleState(n, e, d, yaw_enu_to_ned(cfg.start_enu[2])), random.Random(cfg.seed + cfg.instance)
