@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 from companion.core.kinematics import propagate
 from companion.core.law import LawConfig, LawState, Obs, step, virtual_time
@@ -138,3 +139,31 @@ def test_a_loop_sized_raise_too_close_to_the_commit_commits_instead() -> None:
     assert one_tick(now + 1.55) == (now + 1.55, True)  # commits early, arrives early alone-free
     value, locked = one_tick(now + 1.8)  # in time for the team to follow: raise past the gap
     assert value > now + 5.0 and not locked
+
+
+@pytest.mark.parametrize(
+    ("speed_m_s", "lag_s", "range_m", "bearing_rad"),
+    [(4.0, 0.3, 5.0, 0.6), (4.0, 0.4, 5.0, 1.2), (4.0, 0.4, 8.0, 2.0), (2.5, 0.4, 8.0, 1.2)],
+)
+def test_a_fast_uav_with_a_lag_aims_its_last_metres(speed_m_s, lag_s, range_m, bearing_rad) -> None:
+    """Near the target the prediction's horizon shrinks (the predicted position must not pass
+    the target); the predicted heading must shrink with it. Turned for the whole coast at a
+    position not yet reached, the pose read as already aimed: a fast UAV with a lag the law
+    knows under-steered its last 2 v tau metres, passed 0.1-0.6 m from the target and looped
+    past it for ever (each of these; Sim 2's fast UAVs at 0.3-0.4 s lags)."""
+    wbar, dt = 2.0, 0.02
+    cfg = LawConfig(dt_s=dt, yaw_lag_s=lag_s, arrival_radius_m=R_M, expect_peers=False)
+    xt, yt = range_m * math.cos(bearing_rad), range_m * math.sin(bearing_rad)
+    x = y = th = w_act = t = 0.0
+    st = LawState()
+    arrived_s = None
+    while t < range_m / speed_m_s + 10.0 and arrived_s is None:
+        w, _, st, counts = step(Obs(x, y, th, xt, yt, speed_m_s, wbar, EPOCH + t), -math.inf, st, cfg)
+        for _ in range(20):
+            x, y, th, w_act = propagate(x, y, th, speed_m_s * 0.001, w, w_act, 0.001, lag_s)
+            t += 0.001
+            if counts and math.hypot(xt - x, yt - y) <= R_M:
+                arrived_s = t
+                break
+    t0_s = virtual_time(range_m, bearing_rad, speed_m_s, wbar)
+    assert arrived_s is not None and arrived_s < t0_s + 2.0 * lag_s + 0.5, (arrived_s, t0_s)  # no loop

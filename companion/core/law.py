@@ -29,7 +29,8 @@ chatters and never arrives. Every crossing of the arrival radius counts as an ar
   feed-forward sigma * wbar * min(1, p_d / ramp) that equals omega* along that path. A UAV that is
   exactly on time flies the optimal path; one that is early opens its bearing; nothing toggles.
   The gain is capped for the sampled loop (k_eff <= 0.5 / dt), dt the period the loop really
-  ticks at (measured, never below the configured one).
+  ticks at (measured, never below the configured one), and so is the feed-forward ramp's
+  slope (wbar / ramp width, the gain of the homing law).
 - *Hysteresis* on the turn side sigma near phi = 0 and on D membership (L jumps across D); L is
   priced on the branch flown (a UAV a hair inside D still turning towards sees its arc), and the
   cliff guard holds there too: pricing CC while flying CS orbited the target at r = 2 rho.
@@ -299,7 +300,8 @@ def _predict(obs: Obs, state: LawState, cfg: LawConfig, lag: Any, xp: Any) -> di
 
     The command acts after the dead time, through the lag, held for a period (half of it on
     average). Near the target the position prediction must not fly past it (L would jump to
-    ~2 pi rho behind it): the horizon shrinks to half the remaining distance.
+    ~2 pi rho behind it): the horizon shrinks to half the remaining distance, and the predicted
+    heading with it (a pose is one instant: position and heading of the same time).
     """
     v = obs.speed_m_s
     # The loop as it runs, not as configured: an overloaded computer ticks late, the last
@@ -330,8 +332,16 @@ def _predict(obs: Obs, state: LawState, cfg: LawConfig, lag: Any, xp: Any) -> di
     coast = lag + obs.dead_s  # the rate now keeps acting this long before the new command does
     r_now = xp.hypot(obs.xt_m - ex, obs.yt_m - ey)
     horizon = xp.minimum(coast + 0.5 * hold, 0.5 * r_now / v)
-    theta_p = eth + coast * w_a
-    theta_m = eth + 0.5 * coast * w_a
+    # The heading of the same instant as the position: turned for the horizon, at most the coast.
+    # Turned for the whole coast at a position the shortened horizon had not yet reached, the
+    # pose read as already aimed: a fast UAV (3.8 m/s, a 0.3 s lag, r < 2 v coast = 2.4 m) held
+    # 0.4-0.7 rad/s where the arc to its target needed 1.2, passed it 0.2 m out and looped for
+    # ever (Sim 2, 50 UAVs, plant lags 0.3 s: 42 of 50 arrived; 0.4 s: 22 of 50). That
+    # over-counted turn was also all that damped the homing law on a slow loop (its ramp's gain
+    # is now bounded in ``_steer``).
+    turn = xp.minimum(coast, horizon)
+    theta_p = eth + turn * w_a
+    theta_m = eth + 0.5 * turn * w_a
     x_p = ex + v * horizon * xp.cos(theta_m)
     y_p = ey + v * horizon * xp.sin(theta_m)
     return {
@@ -522,7 +532,13 @@ def _steer(
     capped = p_d > p_cap
     p_d = xp.where(capped, p_cap, p_d)
     reachable = xp.logical_or(need < l_pi, capped)
-    ramp = xp.clip(p_d / cfg.ff_ramp_rad, 0.0, 1.0)
+    # The ramp is a gain too: homing, p_d is the predicted bearing itself and omega = wbar p_d /
+    # width, 35 /s at wbar = 1.75 on a 0.05 rad ramp. Its slope is bounded as k_eff is (0.5 /
+    # hold): at 20 Hz with jitter (holds of 50-110 ms) the unbounded ramp swung the yaw rate
+    # between +-wbar round a 1 cm disc, and only the prediction's over-counted turn (see
+    # ``_predict``) had damped it.
+    width = cfg.ff_ramp_rad if cfg.dt_s <= 0.0 else xp.maximum(cfg.ff_ramp_rad, 2.0 * wbar * hold)
+    ramp = xp.clip(p_d / width, 0.0, 1.0)
     omega_ff = xp.where(reachable, side * wbar * ramp, 0.0)
     k_eff = cfg.k_theta if cfg.dt_s <= 0.0 else xp.minimum(cfg.k_theta, 0.5 / hold)
     # The error is signed: the UAV aims at the bearing side * p_d. Written as side * (|phi| - p_d)
