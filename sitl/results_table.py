@@ -1,10 +1,14 @@
-"""Regenerate the README's results table: both laws on the paper's scenarios, two conditions.
+"""Regenerate the README's results tables: both laws on the paper's scenarios in two conditions, then
+the robust law over plant lags x beliefs on those six and on random teams of 20 and 50.
 
 python -m sitl.results_table            # markdown to stdout
 """
 
 from __future__ import annotations
 
+import os
+from concurrent.futures import ProcessPoolExecutor
+from functools import partial
 from pathlib import Path
 
 from companion.config import load
@@ -45,12 +49,18 @@ CONDITIONS = {
 }
 MISMATCH_LAGS_S = (0.1, 0.2, 0.3, 0.4)
 BELIEFS = {"told nothing": None, "told -50 %": 0.5, "told +50 %": 1.5}
+KNOWN = "known (told exactly, no identification)"  # the floor: what the law makes of the truth
+RANDOM_TEAMS = {"random 20 UAVs": 20, "random 50 UAVs": 50}  # Sim 2's generator (10 m disc, 1-5 m/s)
+RANDOM_SEEDS = (0, 1)
 
 
-def mismatch_sets(lag_s: float, belief: float | None) -> list[str]:
-    """Disturbed, the plant flying ``lag_s`` (yaw rate and velocity), the belief a factor of it."""
+def mismatch_sets(lag_s: float, belief: float | str | None) -> list[str]:
+    """Disturbed, the plant flying ``lag_s`` (yaw rate and velocity), the belief a factor of it
+    (``KNOWN``: the truth, and nothing identified)."""
     sets = [s for s in DISTURBED if not s.startswith(("plant.yaw", "plant.vel"))]
     sets += [f"plant.yaw_rate_lag_s={lag_s}", f"plant.velocity_lag_s={lag_s}"]
+    if belief == KNOWN:
+        return sets + [f"vehicle.yaw_rate_lag_s={lag_s}", f"vehicle.velocity_lag_s={lag_s}", "control.identify=false"]
     if belief is not None:
         sets += [f"vehicle.yaw_rate_lag_s={belief * lag_s}", f"vehicle.velocity_lag_s={belief * lag_s}"]
     return sets
@@ -62,34 +72,50 @@ def _cell(s: dict) -> str:
     return f"{s['arrived']}/{s['n']}, ratio {s['ratio']:.3f}, spread {s['spread_s']:.3f} s"
 
 
+def _fly(job: tuple[str, tuple[str, ...]]) -> dict:
+    name, sets = job
+    return run(load(CONFIGS / f"{name}.toml", list(sets)), record=False).summary
+
+
+def _summaries(jobs: list[tuple[str, list[str]]]) -> list[dict]:
+    """Each (mission, sets) flown, in order, on the host's cores (the runs are independent)."""
+    with ProcessPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
+        return list(pool.map(_fly, [(name, tuple(sets)) for name, sets in jobs]))
+
+
 def main() -> None:
     for title, sets in CONDITIONS.items():
         print(f"\n**{title}**\n")
         print("| scenario | max T_i(0) [s] | robust law | paper's law |")
         print("|---|---|---|---|")
+        laws = ("robust", "paper")
+        done = iter(_summaries([(name, sets + [f"control.law={law}"]) for name in SIX for law in laws]))
         for name in SIX:
-            row = [name]
-            for law in ("robust", "paper"):
-                s = run(load(CONFIGS / f"{name}.toml", sets + [f"control.law={law}"]), record=False).summary
-                if law == "robust":
-                    row.append(f"{s['max_T0_s']:.4f}")
-                row.append(_cell(s))
-            print("| " + " | ".join(row) + " |")
+            robust, paper = next(done), next(done)
+            print(f"| {name} | {robust['max_T0_s']:.4f} | {_cell(robust)} | {_cell(paper)} |")
     print(
         "\n**plant vs belief (disturbed, robust law; each cell: arrived, worst ratio, worst spread_s over the lags"
         f" {', '.join(f'{x:g}' for x in MISMATCH_LAGS_S)} s)**\n"
     )
-    print("| scenario | " + " | ".join(BELIEFS) + " |")
-    print("|---|" + "---|" * len(BELIEFS))
-    for name in SIX:
-        row = [name]
-        for factor in BELIEFS.values():
-            runs = [
-                run(load(CONFIGS / f"{name}.toml", mismatch_sets(lag, factor)), record=False).summary
-                for lag in MISMATCH_LAGS_S
-            ]
-            row.append(_worst(runs))
-        print("| " + " | ".join(row) + " |")
+    columns = [*BELIEFS.values(), KNOWN]
+    print("| scenario | " + " | ".join([*BELIEFS, KNOWN]) + " |")
+    print("|---|" + "---|" * len(columns))
+    # Each row: its mission and a cell's flights, each a function of the belief giving its sets.
+    rows = [(name, name, [partial(mismatch_sets, lag) for lag in MISMATCH_LAGS_S]) for name in SIX]
+    seeds = ", ".join(map(str, RANDOM_SEEDS))
+    for label, n in RANDOM_TEAMS.items():
+        flights = [partial(random_team_sets, n, seed, lag) for lag in MISMATCH_LAGS_S for seed in RANDOM_SEEDS]
+        rows.append((f"{label} (seeds {seeds})", "sim2_random50", flights))
+    for label, mission, flights in rows:
+        done = _summaries([(mission, sets_of(belief)) for belief in columns for sets_of in flights])
+        k = len(flights)
+        cells = [_worst(done[c * k : (c + 1) * k]) for c in range(len(columns))]
+        print("| " + " | ".join([label, *cells]) + " |")
+
+
+def random_team_sets(n: int, seed: int, lag_s: float, belief: float | str | None) -> list[str]:
+    """Sim 2's random team of ``n`` in the mismatch condition (``mismatch_sets``), seeded."""
+    return mismatch_sets(lag_s, belief) + [f"generator.n={n}", f"sim.seed={seed}"]
 
 
 def _worst(runs: list[dict]) -> str:

@@ -72,10 +72,10 @@ def test_sim2_fifty_uavs_twenty_seeds() -> None:
 
 
 def _sim2_lagged(job: tuple[int, float]) -> dict:
-    from sitl.results_table import mismatch_sets
+    from sitl.results_table import random_team_sets
 
     seed, lag_s = job
-    return fly("sim2_random50", mismatch_sets(lag_s, None) + [f"sim.seed={seed}"])
+    return fly("sim2_random50", random_team_sets(50, seed, lag_s, None))
 
 
 @pytest.mark.slow
