@@ -509,6 +509,8 @@ class Node:
                 at_speed = math.hypot(pose.vx_m_s, pose.vy_m_s) >= 0.8 * u.speed_m_s
                 istate = ident.update(istate, [course], [omega_prev], icfg, fresh and at_speed, elapsed_s)
             obs = self._obs(x_now, y_now, course, now_epoch_s, float(istate.lag_s[0]), float(istate.dead_s[0]))
+            if cfg.control.identify:  # the deadline is priced on what was measured (the law's stage 1b)
+                obs.deadline_coast_s = float(ident.deadline_coast_s(istate, icfg)[0])
             obs.fresh = fresh
             obs.period_s = elapsed_s  # the loop as it runs (an overloaded computer ticks late)
             while self.peers.events:  # peer joins, leaves, withdrawals: into the log

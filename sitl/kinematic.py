@@ -224,6 +224,8 @@ def run(
             if cfg.control.identify:
                 istate = ident.update(istate, thm, w_cmd, icfg, elapsed_s=period_s)
             obs = Obs(xm, ym, thm, xt, yt, v_cmd, wbar, now, istate.lag_s, istate.dead_s, period_s=period_s)
+            if cfg.control.identify:  # otherwise the belief is all there is: the deadline takes it
+                obs.deadline_coast_s = ident.deadline_coast_s(istate, icfg)
             nmax = net.neighbour_max(n, now)
             omega, value, new_state, cnt = step(obs, nmax, state, lcfg)
             if av.enabled and av.method == "paper":

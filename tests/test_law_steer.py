@@ -10,7 +10,7 @@ import math
 import numpy as np
 
 from companion.core.kinematics import propagate
-from companion.core.law import LawConfig, LawState, Obs, step
+from companion.core.law import LawConfig, LawState, Obs, step, virtual_time
 
 EPOCH = 1000.0
 R_M = 0.05
@@ -69,3 +69,27 @@ def test_the_law_steers_on_the_measured_period_and_the_configured_one_is_its_flo
     assert omega(None) == omega(0.02)
     assert omega(0.005) == omega(0.02)  # the configured period is the floor
     assert abs(omega(0.1)) < 0.5 * abs(omega(0.02))  # a gentler loop for a slower tick
+
+
+def test_the_first_deadline_is_priced_on_the_measured_coast_not_the_belief() -> None:
+    """A UAV that believes a 0.6 s lag but has measured nothing yet (``deadline_coast_s`` = 0)
+    sets the team deadline its unicycle path allows; the deadline is a sticky max, so a
+    belief it took would stand. Told its measured coast, the deadline takes that coast; the
+    steering flies the belief in both cases."""
+    cfg = LawConfig(dt_s=0.02, yaw_lag_s=0.6, arrival_radius_m=R_M)
+    v, wbar = 1.0, 1.0
+    target = (0.0, 3.0)  # on the left, r = 3 m, phi = pi / 2: the coast flies it past
+
+    def first(coast_s: float | None) -> tuple[float, float]:
+        obs = Obs(0.0, 0.0, 0.0, *target, v, wbar, EPOCH, 0.6, 0.0, deadline_coast_s=coast_s)
+        w, value, *_ = step(obs, -math.inf, LawState(), cfg)
+        return float(value) - EPOCH, float(w)
+
+    unicycle = virtual_time(3.0, math.pi / 2, v, wbar) - R_M / v
+    measured_nothing, w0 = first(0.0)
+    believed, w1 = first(None)
+    measured, w2 = first(0.6)
+    assert abs(measured_nothing - (unicycle + 0.5 * cfg.dt_s)) < 0.01, (measured_nothing, unicycle)
+    assert believed > unicycle + 0.5, believed  # the belief's 0.6 s coast, straight on: a longer path
+    assert measured == believed
+    assert w0 == w1 == w2  # the steering is the belief's

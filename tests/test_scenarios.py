@@ -91,6 +91,17 @@ def test_sim2_fifty_uavs_told_nothing_on_a_slow_vehicle() -> None:
             assert s["spread_s"] <= 0.10 and s["ratio"] <= 1.15, (job, s["spread_s"], s["ratio"])
 
 
+def test_a_lag_believed_half_again_too_long_does_not_set_the_team_deadline() -> None:
+    """The plant lags 0.4 s, the mission tells 0.6 s. The deadline is priced on what the bank
+    measured, not on the belief: priced on the belief the team arrived at 1.25 times its
+    unicycle time (told the truth: 1.15)."""
+    from sitl.results_table import mismatch_sets
+
+    s = fly("sim1_group3", mismatch_sets(0.4, 1.5))
+    assert s["arrived"] == 5 and s["spread_s"] <= 0.05, s
+    assert s["ratio"] <= 1.15, s["ratio"]
+
+
 def test_sim3_avoidance_keeps_distance_and_arrives() -> None:
     s = fly("sim3_avoidance", [])
     assert s["ok"] and s["arrived"] == 5

@@ -53,6 +53,7 @@ class IdentConfig:
     prior_weight: float = 0.05  # penalty per (log-lag unit)^2, relative to the best error
     excitation_rad: float = 2e-4  # candidates disagreeing by less than this per period: no evidence
     min_evidence: int = 5  # the prior stands until this many excited periods (two parameters: two read 1.2 s for 0.2)
+    trust_evidence: int = 25  # the team deadline is priced on the fit only from this many (``deadline_coast_s``)
 
 
 COST_DTYPE = np.float32
@@ -256,6 +257,19 @@ def update(
     lag = np.where(evidence < cfg.min_evidence, cfg.prior_lag_s, lag)
     dead = np.where(evidence < cfg.min_evidence, cfg.prior_dead_s, dead)
     return replace(stepped, cost=cost, lag_s=lag, dead_s=dead, evidence=evidence)
+
+
+def deadline_coast_s(state: IdentState, cfg: IdentConfig) -> np.ndarray:
+    """The coast (lag + dead time, s) the law may price its team deadline on: what was measured.
+
+    The team deadline is a sticky max: a coast believed too long sets a deadline the team can
+    never take back, one too short is raised as soon as the fit says so. So the deadline is
+    priced on no coast until the bank has ``trust_evidence`` excited periods (its first fits
+    wander: 0.5-1.1 s for a 0.1-0.2 s loop over the first five), on the fit after that. The
+    steering flies the belief all along. Told +50 % of a 0.4 s lag, Sim-1 group 3 arrived 1.25
+    times its unicycle time (told the truth: 1.15); priced on what is measured, 1.12.
+    """
+    return np.where(state.evidence < cfg.trust_evidence, 0.0, state.lag_s + state.dead_s)
 
 
 BLOCK_ROWS = 1024  # UAVs scored at a time: a block's bank (0.4 MB) and its temporaries stay in cache

@@ -20,6 +20,9 @@ chatters and never arrives. Every crossing of the arrival radius counts as an ar
 - *A deadline that only rises, and only when someone cannot make it.* E is the sticky max of
   the neighbours' E and the UAV's own earliest feasible arrival epoch; the own epoch is
   raised past the Schur gap when the deadline falls inside it (no path has such a length).
+  It is priced on the response measured so far, never on a belief (none measured: no coast):
+  what the max takes it keeps, so an optimistic own epoch costs a raise, a pessimistic one
+  the whole team's time.
 - *Lag compensation.* Commands act through a first-order yaw-rate lag tau (and half a control
   period of zero-order hold). The law evaluates everything at the pose the UAV will coast to,
   heading theta + tau * omega_actual, with omega_actual from the lag model driven by its own
@@ -66,7 +69,7 @@ from companion.core.dubins import (
 )
 from companion.core.estimator import blend, gain
 from companion.core.kinematics import propagate
-from companion.core.xp import namespace, wrap_pi
+from companion.core.xp import namespace, scalar, wrap_pi
 
 NEG_INF = float("-inf")
 TICK_SMOOTH_S = 0.5  # the loop's period is averaged over this long: a scheduler's jitter is not a rate
@@ -150,6 +153,7 @@ class Obs:
     dead_s: Any = 0.0  # believed dead time of the course response
     fresh: Any = True  # the pose is a new sample (False: one an earlier tick already had, carried)
     period_s: Any = None  # measured time since the last tick (None: LawConfig.dt_s, the loop as configured)
+    deadline_coast_s: Any = None  # the coast the own epoch is priced on: the measured one (None: lag_s + dead_s)
 
 
 @dataclass(slots=True)
@@ -252,6 +256,7 @@ def robust_step(obs: Obs, neighbour_max: Any, state: LawState, cfg: LawConfig) -
     ==================  ===============================================  =====================
     1 predict the pose  ``_predict``: ex, ey, eth (filtered), x_p, y_p,   p_i, theta_i [m, rad]
                         theta_p (where this tick's command starts to act)
+    1b price it         ``_priced``: the same on the measured coast only  p_i, theta_i [m, rad]
     2 feasible length   ``_feasible``: r, phi, in_d, length, gap          r_i, phi_i, D, L [m]
     3 team deadline     ``_team_deadline``: own_epoch, deadline           T_i, T_i^d as epochs [s]
     4 commit            ``_commit``: locked, lock_deadline, heard_s       (robust only) [s]
@@ -260,7 +265,9 @@ def robust_step(obs: Obs, neighbour_max: Any, state: LawState, cfg: LawConfig) -
     ==================  ===============================================  =====================
 
     The believed response (``obs.lag_s``, ``obs.dead_s``: identified in flight) sets the
-    prediction horizon and the pose filter's model; nothing else depends on it.
+    prediction horizon and the pose filter's model; nothing else depends on it. The team
+    deadline (stage 3) is priced at the pose coasted on the *measured* response
+    (``obs.deadline_coast_s``, stage 1b): it is a sticky max, and a belief it took would stand.
     """
     xp = namespace(obs.x_m, neighbour_max)
     v, wbar = obs.speed_m_s, obs.wbar_rad_s
@@ -268,7 +275,8 @@ def robust_step(obs: Obs, neighbour_max: Any, state: LawState, cfg: LawConfig) -
     lag = cfg.yaw_lag_s if obs.lag_s is None else obs.lag_s
     pred = _predict(obs, state, cfg, lag, xp)
     geo = _feasible(pred, obs, state, cfg, rho, xp)
-    team = _team_deadline(pred, geo, obs, neighbour_max, state, cfg, rho, xp)
+    priced = geo if _priced_as_flown(obs, lag, xp) else _feasible(_priced(pred, obs, xp), obs, state, cfg, rho, xp)
+    team = _team_deadline(pred, priced, obs, neighbour_max, state, cfg, rho, xp)
     com = _commit(pred, geo, team, obs, neighbour_max, state, cfg, xp)
     omega, p_d, absorbing = _steer(pred, geo, team, com, obs, state, cfg, rho, xp)
     mon = _monitor(team, com, obs, state, cfg, xp)
@@ -330,8 +338,15 @@ def _predict(obs: Obs, state: LawState, cfg: LawConfig, lag: Any, xp: Any) -> di
     ey = xp.where(fresh, obs.y_m, blend(ey, obs.y_m, alpha))
     eth = xp.where(fresh, obs.theta_rad, blend(eth, obs.theta_rad, alpha, angle=True))
     coast = lag + obs.dead_s  # the rate now keeps acting this long before the new command does
+    est = {"ex": ex, "ey": ey, "eth": eth, "w_a": w_a, "hold": hold, "tick": tick}
+    return {**est, **_coasted(est, coast, obs, xp)}
+
+
+def _coasted(est: dict, coast: Any, obs: Obs, xp: Any) -> dict:
+    """The filtered pose ``est`` coasted ``coast`` s (and half a hold) on its modelled yaw rate."""
+    v, ex, ey, eth, w_a = obs.speed_m_s, est["ex"], est["ey"], est["eth"], est["w_a"]
     r_now = xp.hypot(obs.xt_m - ex, obs.yt_m - ey)
-    horizon = xp.minimum(coast + 0.5 * hold, 0.5 * r_now / v)
+    horizon = xp.minimum(coast + 0.5 * est["hold"], 0.5 * r_now / v)
     # The heading of the same instant as the position: turned for the horizon, at most the coast.
     # Turned for the whole coast at a position the shortened horizon had not yet reached, the
     # pose read as already aimed: a fast UAV (3.8 m/s, a 0.3 s lag, r < 2 v coast = 2.4 m) held
@@ -344,18 +359,19 @@ def _predict(obs: Obs, state: LawState, cfg: LawConfig, lag: Any, xp: Any) -> di
     theta_m = eth + 0.5 * turn * w_a
     x_p = ex + v * horizon * xp.cos(theta_m)
     y_p = ey + v * horizon * xp.sin(theta_m)
-    return {
-        "ex": ex,
-        "ey": ey,
-        "eth": eth,
-        "w_a": w_a,
-        "horizon": horizon,
-        "hold": hold,
-        "tick": tick,
-        "x": x_p,
-        "y": y_p,
-        "theta": theta_p,
-    }
+    return {"horizon": horizon, "x": x_p, "y": y_p, "theta": theta_p}
+
+
+def _priced_as_flown(obs: Obs, lag: Any, xp: Any) -> bool:
+    """No separate pricing: none asked, or (one UAV, once its fit is trusted) the same coast."""
+    c = obs.deadline_coast_s
+    return c is None or (xp is scalar and c == lag + obs.dead_s)
+
+
+def _priced(pred: dict, obs: Obs, xp: Any) -> dict:
+    """Stage 1b: the pose the own epoch is priced at, coasted on the *measured* response only
+    (``obs.deadline_coast_s``): the deadline is a sticky max and must not take a belief."""
+    return {**pred, **_coasted(pred, obs.deadline_coast_s, obs, xp)}
 
 
 def _feasible(pred: dict, obs: Obs, state: LawState, cfg: LawConfig, rho: Any, xp: Any) -> dict:
@@ -393,6 +409,7 @@ def _feasible(pred: dict, obs: Obs, state: LawState, cfg: LawConfig, rho: Any, x
         "gap_hi": gap_hi,
         "top": xp.maximum(gap_lo, length),  # the longest low-branch path from here
         "side": side,
+        "horizon": pred["horizon"],  # the time to the pose it is priced at
     }
 
 
@@ -411,7 +428,7 @@ def _team_deadline(
     """
     v, now = obs.speed_m_s, obs.now_s
     lead = cfg.arrival_radius_m
-    horizon, length = pred["horizon"], geo["length"]
+    horizon, length = geo["horizon"], geo["length"]
     own_epoch = now + horizon + (length - lead) / v
     base = xp.maximum(state.deadline_s, neighbour_max)
     above = own_epoch > base + cfg.raise_deadband_s
