@@ -53,7 +53,7 @@ def bench_step() -> None:
         now = 0.0
         x, y, th = 12.72, -1.59, 3.13
         for k in range(3000):
-            obs = Obs(x, y, th, 0.0, -2.0, 0.8, 2.0, now, deadline_coast_s=0.2)  # as in flight: priced apart
+            obs = Obs(x, y, th, 0.0, -2.0, 0.8, 2.0, now, deadline_coast_s=0.2)  # a trusted fit, as most of a flight
             t0 = time.perf_counter()
             omega, value, state, _ = step(obs, 16.0 + now, state, cfg)
             times.append(time.perf_counter() - t0)

@@ -69,7 +69,7 @@ from companion.core.dubins import (
 )
 from companion.core.estimator import blend, gain
 from companion.core.kinematics import propagate
-from companion.core.xp import namespace, scalar, wrap_pi
+from companion.core.xp import namespace, wrap_pi
 
 NEG_INF = float("-inf")
 TICK_SMOOTH_S = 0.5  # the loop's period is averaged over this long: a scheduler's jitter is not a rate
@@ -363,9 +363,9 @@ def _coasted(est: dict, coast: Any, obs: Obs, xp: Any) -> dict:
 
 
 def _priced_as_flown(obs: Obs, lag: Any, xp: Any) -> bool:
-    """No separate pricing: none asked, or (one UAV, once its fit is trusted) the same coast."""
+    """No separate pricing: none asked, or every UAV's fit trusted (the same coast as flown)."""
     c = obs.deadline_coast_s
-    return c is None or (xp is scalar and c == lag + obs.dead_s)
+    return c is None or xp.all(c == lag + obs.dead_s)
 
 
 def _priced(pred: dict, obs: Obs, xp: Any) -> dict:
