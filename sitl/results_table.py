@@ -2,11 +2,14 @@
 the robust law over plant lags x beliefs on those six and on random teams of 20 and 50.
 
 python -m sitl.results_table            # markdown to stdout
+python -m sitl.results_table --sitl     # the SITL plant x belief table (fake PX4s, ~30 min)
 """
 
 from __future__ import annotations
 
 import os
+import sys
+import tempfile
 from concurrent.futures import ProcessPoolExecutor
 from functools import partial
 from pathlib import Path
@@ -128,5 +131,53 @@ def _worst(runs: list[dict]) -> str:
     return f"{arrived}/{total}, ratio <= {max(ratios):.3f}, spread <= {max(spreads):.3f} s"
 
 
+# The SITL table: what the fakes fly (``--set plant.*``) x what the companions are told.
+SITL_PLANTS = {
+    "first order 0.1 s / 0.1 s": ["plant.yaw_rate_lag_s=0.1", "plant.velocity_lag_s=0.1"],
+    "first order 0.2 s / 0.2 s (the default)": ["plant.yaw_rate_lag_s=0.2", "plant.velocity_lag_s=0.2"],
+    "first order 0.3 s / 0.3 s": ["plant.yaw_rate_lag_s=0.3", "plant.velocity_lag_s=0.3"],
+    "`px4` (velocity PID, tilt limit, yaw lag 0.2 s)": ["plant.model=px4", "plant.yaw_rate_lag_s=0.2"],
+}
+SITL_ORDER = ["table1_set1", "table1_set2", "sim1_group1", "sim1_group2", "sim1_group3", "sim1_group4"]
+
+
+def sitl_belief_sets(plant_sets: list[str], belief: float | None) -> list[str]:
+    """The companions told nothing (``None``) or a factor of the lags the plant's sets name."""
+    if belief is None:
+        return []
+    lag = next(float(s.split("=")[1]) for s in plant_sets if s.startswith("plant.yaw_rate_lag_s="))
+    return [f"vehicle.yaw_rate_lag_s={belief * lag:g}", f"vehicle.velocity_lag_s={belief * lag:g}"]
+
+
+def sitl_main() -> None:
+    """The paper's own files (R = 1 cm, ``[vehicle]`` absent) in SITL, one run per cell, in turn
+    (each run is real time on every core)."""
+    from .replay import ReplayError, run_sitl
+
+    print("| plant the fakes fly | told | " + " | ".join(SITL_ORDER) + " |")
+    print("|---|---|" + "---|" * len(SITL_ORDER))
+    with tempfile.TemporaryDirectory() as tmp:
+        for plant, plant_sets in SITL_PLANTS.items():
+            for told, belief in BELIEFS.items():
+                cells = []
+                for name in SITL_ORDER:
+                    sets = plant_sets + sitl_belief_sets(plant_sets, belief)
+                    out = Path(tmp) / f"{len(cells)}"
+                    try:
+                        s = run_sitl(str(CONFIGS / f"{name}.toml"), sets, out)
+                    except ReplayError as exc:
+                        s = exc.evidence or {"arrived": 0, "n": 0, "t_first_s": None}
+                    cells.append(_sitl_cell(s))
+                print(f"| {plant} | {told.removeprefix('told ')} | " + " | ".join(cells) + " |", flush=True)
+
+
+def _sitl_cell(s: dict) -> str:
+    if s.get("t_first_s") is None or not s.get("arrived"):
+        return f"**{s.get('arrived', 0)}/{s.get('n', '?')}**"
+    bold = s["arrived"] < s["n"] or s["spread_s"] > 0.05 or s["ratio"] > 1.15
+    text = f"{s['arrived']}/{s['n']}, {s['ratio']:.3f}, {s['spread_s']:.3f} s"
+    return f"**{text}**" if bold else text
+
+
 if __name__ == "__main__":
-    main()
+    sitl_main() if "--sitl" in sys.argv[1:] else main()

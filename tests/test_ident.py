@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -147,3 +149,44 @@ def test_a_loop_ticking_late_and_unevenly_still_identifies_the_turn(tau: float) 
 def test_a_loop_ticking_late_and_unevenly_still_identifies_the_velocity_loop() -> None:
     _, lag_v, _, _ = _fly_late_loop(0.2, 0.2, 40.0)
     assert abs(lag_v - 0.2) <= 0.03, lag_v
+
+
+def test_noise_fed_back_through_a_holding_circle_does_not_teach_a_fast_lag() -> None:
+    """Closed loop on a noisy course (a holding circle's P loop, 5 mrad of noise): the command
+    carries the noise of the measurement its period is scored against, so the change seems to
+    answer at once. Scored, 20 s of it walked a 0.4 s lag down 8 % here (0.23 s in Sim 2's
+    holding circles, where the team then split); only periods whose candidates disagree by more
+    than the noise teach."""
+    rng = np.random.default_rng(5)
+    plant = Plant(PlantParams(model="first_order", yaw_rate_lag_s=0.4, velocity_lag_s=0.0), [0.0], [0.0], [0.0], 1.0)
+    icfg = ident.IdentConfig(dt_s=DT, prior_lag_s=0.2)
+    st = ident.IdentState.initial(1, icfg)
+    omega, ref, lags = np.zeros(1), 0.0, []
+    for k in range(int(23.0 / DT)):
+        course = plant.course_rad() + rng.normal(0.0, 0.005, 1)
+        st = ident.update(st, course, omega, icfg)  # the command held over the period ending now
+        if k * DT < 3.0:  # turns that teach the lag
+            omega = np.array([rng.choice([-1.0, 1.0])]) if k % 40 == 0 else omega
+            ref = float(course[0])
+        else:  # a circle held by a P loop on the measured course
+            ref += 0.5 * DT
+            omega = np.clip(0.5 - 25.0 * (course - ref), -1.5, 1.5)
+        lags.append(float(st.lag_s[0]))
+        for _ in range(4):
+            plant.step(DT / 4, np.ones(1), np.zeros(1), omega)
+    taught = lags[int(3.0 / DT)]
+    assert abs(taught - 0.4) <= 0.02, taught
+    assert min(lags[int(3.0 / DT) :]) >= 0.38, min(lags[int(3.0 / DT) :])
+
+
+def test_the_priced_coast_follows_a_fall_at_once_and_a_rise_slowly() -> None:
+    """The team deadline is a sticky max: a fit's one-tick jump up must not price it."""
+    icfg = ident.IdentConfig(dt_s=DT)
+    st = ident.IdentState.initial(1, icfg)
+    trusted = replace(st, evidence=np.array([icfg.trust_evidence]), coast_s=np.array([0.24]))
+    up = ident._priced_coast(replace(trusted, lag_s=np.array([0.30]), dead_s=np.zeros(1)), icfg, DT)
+    assert 0.24 < up[0] <= 0.24 + 0.06 * DT / icfg.coast_rise_s + 1e-12, up
+    down = ident._priced_coast(replace(trusted, lag_s=np.array([0.20]), dead_s=np.zeros(1)), icfg, DT)
+    assert down[0] == pytest.approx(0.20)
+    untrusted = ident._priced_coast(replace(trusted, evidence=np.array([3])), icfg, DT)
+    assert untrusted[0] == 0.0  # no fit yet: no coast

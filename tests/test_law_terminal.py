@@ -167,3 +167,34 @@ def test_a_fast_uav_with_a_lag_aims_its_last_metres(speed_m_s, lag_s, range_m, b
                 break
     t0_s = virtual_time(range_m, bearing_rad, speed_m_s, wbar)
     assert arrived_s is not None and arrived_s < t0_s + 2.0 * lag_s + 0.5, (arrived_s, t0_s)  # no loop
+
+
+@pytest.mark.parametrize(
+    ("lag_s", "dead_s", "bearing_rad"), [(0.2, 0.08, 2.0), (0.4, 0.04, 2.0), (0.2, 0.0, 0.3), (0.4, 0.04, 0.3)]
+)
+def test_the_last_metres_of_a_fast_lagged_uav_pass_through_a_1_cm_disc(lag_s, dead_s, bearing_rad) -> None:
+    """3 m/s, a course that answers through a lag after a dead time (the law told both), R = 1 cm.
+    Closer than v x coast the predicted pose is cut short and a bearing loop on it steers on a
+    pose its command cannot reach: it missed by 12-18 mm (the first two) and looped. The rate
+    whose lagged response passes through the target arrives on the first pass."""
+    from collections import deque
+
+    v, wbar, dt, r_m = 3.0, 1.0, 0.02, 0.01
+    cfg = LawConfig(dt_s=dt, yaw_lag_s=lag_s, arrival_radius_m=r_m, expect_peers=False)
+    xt, yt = 4.0 * math.cos(bearing_rad), 4.0 * math.sin(bearing_rad)
+    x = y = th = w_act = t = 0.0
+    st = LawState()
+    in_flight = deque([0.0] * round(dead_s / 0.001))  # the commands still in the dead time, 1 ms apart
+    arrived_s = None
+    first_pass_s = virtual_time(4.0, bearing_rad, v, wbar) + 2.0 * (lag_s + dead_s) + 0.5
+    while t < first_pass_s and arrived_s is None:
+        obs = Obs(x, y, th, xt, yt, v, wbar, EPOCH + t, lag_s=lag_s, dead_s=dead_s)
+        w, _, st, counts = step(obs, -math.inf, st, cfg)
+        for _ in range(20):
+            in_flight.append(w)
+            x, y, th, w_act = propagate(x, y, th, v * 0.001, in_flight.popleft(), w_act, 0.001, lag_s)
+            t += 0.001
+            if counts and math.hypot(xt - x, yt - y) <= r_m:
+                arrived_s = t
+                break
+    assert arrived_s is not None and arrived_s < first_pass_s, (arrived_s, first_pass_s)

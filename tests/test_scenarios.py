@@ -102,6 +102,17 @@ def test_a_lag_believed_half_again_too_long_does_not_set_the_team_deadline() -> 
     assert s["ratio"] <= 1.15, s["ratio"]
 
 
+def test_fifty_uavs_told_half_their_lag_arrive_together() -> None:
+    """Sim 2's team of 50 (seed 1), plant lags 0.4 s, told 0.2 s. Its early UAVs hold on circles,
+    where the noise fed back through the loop walked the identified lag down to 0.23 s; each
+    left its circle late, raised the team deadline 2-3 s before the commit, and the far end of
+    the 50-ring, already committed, arrived 0.1 s early (spread 0.098 s)."""
+    from sitl.results_table import random_team_sets
+
+    s = run(load(CONFIGS / "sim2_random50.toml", random_team_sets(50, 1, 0.4, 0.5)), record=False).summary
+    assert s["arrived"] == 50 and s["spread_s"] <= 0.05, (s["arrived"], s["spread_s"])
+
+
 def test_sim3_avoidance_keeps_distance_and_arrives() -> None:
     s = fly("sim3_avoidance", [])
     assert s["ok"] and s["arrived"] == 5

@@ -16,6 +16,13 @@ points by a parabola. Two rules keep it honest:
 - *Only excitation teaches.* A period in which the candidates' predictions agree (a steady
   turn, a straight line) says nothing about the lag; it neither adds error nor forgets old
   evidence, so what a turn taught survives a long straight.
+- *Only what the noise cannot fake teaches.* The command is computed from the measured course,
+  so in closed loop a measurement's noise is in both the command and the measured change that
+  scores it: the change looks as if it answered at once. Where the candidates' predictions
+  differ by less than the noise of one measured change (a holding circle's noise-driven
+  chatter), that correlation is all a period says, and it says "fast": 10 s on a holding
+  circle walked a 0.4 s lag down to 0.23 s. So a period teaches only when the candidates
+  disagree by more than the residual of the model flown (RMS, forgotten as the cost is).
 - *The prior decides a tie.* The belief (``[vehicle]``, or the default) enters as a penalty
   proportional to the best candidate's own error: with no evidence the prior wins, with clear
   evidence the data does.
@@ -54,6 +61,7 @@ class IdentConfig:
     excitation_rad: float = 2e-4  # candidates disagreeing by less than this per period: no evidence
     min_evidence: int = 5  # the prior stands until this many excited periods (two parameters: two read 1.2 s for 0.2)
     trust_evidence: int = 25  # the team deadline is priced on the fit only from this many (``deadline_coast_s``)
+    coast_rise_s: float = 0.5  # the priced coast rises to the fit over this long (falls at once)
 
 
 COST_DTYPE = np.float32
@@ -112,6 +120,9 @@ class IdentState:
     lag_s: np.ndarray  # (N,) current estimate of tau
     dead_s: np.ndarray  # (N,) current estimate of the dead time
     evidence: np.ndarray  # (N,) excited periods seen
+    noise2: np.ndarray  # (N,) mean squared error of the model flown over the scored periods [rad^2]
+    noise_w: np.ndarray  # (N,) the forgotten count of periods in that mean
+    coast_s: np.ndarray  # (N,) the coast the team deadline is priced on (``deadline_coast_s``) [s]
     buffers: BankBuffers = field(default_factory=BankBuffers)  # shared along a run (large banks)
     carry_s: float = 0.0  # the clock's time past the models' (|carry| <= half a period): tick_periods
 
@@ -128,10 +139,14 @@ class IdentState:
             lag_s=np.full(n, cfg.prior_lag_s),
             dead_s=np.full(n, cfg.prior_dead_s),
             evidence=np.zeros(n, dtype=np.int64),
+            noise2=np.zeros(n),
+            noise_w=np.zeros(n),
+            coast_s=np.zeros(n),
         )
 
 
 TAUS = np.asarray(TAUS_S)
+TAUS_MID = 0.5 * (TAUS[1:] + TAUS[:-1])  # a lag's nearest grid point: searchsorted on the midpoints
 assert DEAD_TICKS == tuple(range(len(DEAD_TICKS)))  # the command history is indexed by dead ticks
 
 
@@ -216,6 +231,20 @@ def update(
     fresh: bool = True,
     elapsed_s: float | None = None,
 ) -> IdentState:
+    """One tick: the course measured now, the command held since the last tick, the time since it
+    (:func:`_fit`), and the coast the team deadline is priced on after it (:func:`_priced_coast`)."""
+    new = _fit(state, course_rad, omega_held, cfg, fresh, elapsed_s)
+    return replace(new, coast_s=_priced_coast(new, cfg, cfg.dt_s if elapsed_s is None else elapsed_s))
+
+
+def _fit(
+    state: IdentState,
+    course_rad: np.ndarray,
+    omega_held: np.ndarray,
+    cfg: IdentConfig,
+    fresh: bool = True,
+    elapsed_s: float | None = None,
+) -> IdentState:
     """One tick: the course measured now, the command held since the last tick, the time since it.
 
     ``fresh`` False: the pose is the sample an earlier tick already had (a loaded machine, a slow
@@ -240,16 +269,17 @@ def update(
     for _ in range(min(k, MAX_GAP_PERIODS)):
         state = _step(state, u, cfg)
     seen = np.isfinite(state.course_prev) & np.isfinite(course) & on_time
-    stepped = replace(state, course_prev=course, carry_s=carry)
     if not seen.any():  # nothing to score: the models stepped, the evidence stands
-        return stepped
+        return replace(state, course_prev=course, carry_s=carry)
     meas = np.where(seen, np.nan_to_num(course) - np.where(seen, state.course_prev, 0.0), 0.0)
     meas = (meas + math.pi) % (2.0 * math.pi) - math.pi  # the course change, wrapped to [-pi, pi)
     if elapsed_s is not None:  # the change over the tick, read over the period the models span
         meas *= cfg.dt_s / elapsed_s
+    noise2, noise_w = _noise(state, meas, seen, cfg)
+    stepped = replace(state, course_prev=course, carry_s=carry, noise2=noise2, noise_w=noise_w)
     lo = np.min([lo_hi[0] for lo_hi in state.span], axis=0)  # the candidates' spread, from the ring's per-slot extremes
     hi = np.max([lo_hi[1] for lo_hi in state.span], axis=0)
-    excited = seen & (hi - lo > cfg.excitation_rad)
+    excited = seen & (hi - lo > np.maximum(cfg.excitation_rad, np.sqrt(noise2)))
     if not excited.any():
         return stepped
     evidence = state.evidence + excited
@@ -257,6 +287,33 @@ def update(
     lag = np.where(evidence < cfg.min_evidence, cfg.prior_lag_s, lag)
     dead = np.where(evidence < cfg.min_evidence, cfg.prior_dead_s, dead)
     return replace(stepped, cost=cost, lag_s=lag, dead_s=dead, evidence=evidence)
+
+
+def _noise(state: IdentState, meas: np.ndarray, seen: np.ndarray, cfg: IdentConfig) -> tuple[np.ndarray, np.ndarray]:
+    """The mean squared error of the model flown (the grid candidate nearest the estimate) over
+    the scored periods, forgotten over ``memory_s``: the noise of a measured change, and what
+    the model does not explain."""
+    n = meas.shape[0]
+    lag_i = np.searchsorted(TAUS_MID, state.lag_s)  # the nearest grid lag
+    dead_i = np.minimum((state.dead_s / cfg.dt_s + 0.5).astype(np.intp), len(DEAD_TICKS) - 1)
+    order = _order(state.head)
+    if n == 1:  # (the companion's case: no masks)
+        pred = state.past[order[dead_i[0]]][lag_i, 0]
+    else:
+        pred, cols = np.empty(n), np.arange(n)
+        for d in np.unique(dead_i):
+            at = dead_i == d
+            pred[at] = state.past[order[d]][lag_i[at], cols[at]]
+    w = np.where(seen, _noise_forget(cfg.dt_s, cfg.memory_s) * state.noise_w + 1.0, state.noise_w)
+    err2 = meas - pred
+    err2 *= err2
+    noise2 = np.where(seen, state.noise2 + (err2 - state.noise2) / np.maximum(w, 1.0), state.noise2)
+    return noise2, w
+
+
+@lru_cache(maxsize=8)
+def _noise_forget(dt_s: float, memory_s: float) -> float:
+    return math.exp(-dt_s / memory_s)
 
 
 def deadline_coast_s(state: IdentState, cfg: IdentConfig) -> np.ndarray:
@@ -269,7 +326,21 @@ def deadline_coast_s(state: IdentState, cfg: IdentConfig) -> np.ndarray:
     steering flies the belief all along. Told +50 % of a 0.4 s lag, Sim-1 group 3 arrived 1.25
     times its unicycle time (told the truth: 1.15); priced on what is measured, 1.12.
     """
-    return np.where(state.evidence < cfg.trust_evidence, 0.0, state.lag_s + state.dead_s)
+    return state.coast_s
+
+
+def _priced_coast(state: IdentState, cfg: IdentConfig, elapsed_s: float) -> np.ndarray:
+    """The priced coast after a tick: down to the fit at once, up to it over ``coast_rise_s``.
+
+    A fit is a point on a flat cost while the evidence is thin, and it jumps: leaving its
+    holding circle, a 3.6 m/s UAV's fit read 0.24, 0.30, 0.25 s on three ticks; priced on the
+    0.30 the own epoch rose 0.04 s past the deadline for one tick and the sticky max kept it
+    (a Sim-2 team 0.046 s apart). Too short a coast is safe (a UAV that is late says so in its
+    next poses); too long is not. So the pricing follows a fall at once and a rise slowly.
+    """
+    fit = np.where(state.evidence < cfg.trust_evidence, 0.0, state.lag_s + state.dead_s)
+    rise = min(1.0, max(elapsed_s, 0.0) / cfg.coast_rise_s) if cfg.coast_rise_s > 0 else 1.0
+    return np.minimum(fit, state.coast_s + (fit - state.coast_s) * rise)
 
 
 BLOCK_ROWS = 1024  # UAVs scored at a time: a block's bank (0.4 MB) and its temporaries stay in cache
@@ -353,6 +424,9 @@ def restart(state: IdentState) -> IdentState:
         state.lag_s,
         state.dead_s,
         state.evidence,
+        state.noise2,
+        state.noise_w,
+        state.coast_s,
         state.buffers,
         state.carry_s,
     )

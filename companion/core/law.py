@@ -72,6 +72,7 @@ from companion.core.kinematics import propagate
 from companion.core.xp import namespace, wrap_pi
 
 NEG_INF = float("-inf")
+SAME_COAST_S = 1e-3  # coasts this close price the same own epoch (within a millisecond of flight)
 TICK_SMOOTH_S = 0.5  # the loop's period is averaged over this long: a scheduler's jitter is not a rate
 
 
@@ -338,7 +339,7 @@ def _predict(obs: Obs, state: LawState, cfg: LawConfig, lag: Any, xp: Any) -> di
     ey = xp.where(fresh, obs.y_m, blend(ey, obs.y_m, alpha))
     eth = xp.where(fresh, obs.theta_rad, blend(eth, obs.theta_rad, alpha, angle=True))
     coast = lag + obs.dead_s  # the rate now keeps acting this long before the new command does
-    est = {"ex": ex, "ey": ey, "eth": eth, "w_a": w_a, "hold": hold, "tick": tick}
+    est = {"ex": ex, "ey": ey, "eth": eth, "w_a": w_a, "hold": hold, "tick": tick, "lag": lag}
     return {**est, **_coasted(est, coast, obs, xp)}
 
 
@@ -354,18 +355,19 @@ def _coasted(est: dict, coast: Any, obs: Obs, xp: Any) -> dict:
     # ever (Sim 2, 50 UAVs, plant lags 0.3 s: 42 of 50 arrived; 0.4 s: 22 of 50). That
     # over-counted turn was also all that damped the homing law on a slow loop (its ramp's gain
     # is now bounded in ``_steer``).
+    truncated = horizon < coast + 0.5 * est["hold"]
     turn = xp.minimum(coast, horizon)
     theta_p = eth + turn * w_a
     theta_m = eth + 0.5 * turn * w_a
     x_p = ex + v * horizon * xp.cos(theta_m)
     y_p = ey + v * horizon * xp.sin(theta_m)
-    return {"horizon": horizon, "x": x_p, "y": y_p, "theta": theta_p}
+    return {"horizon": horizon, "x": x_p, "y": y_p, "theta": theta_p, "truncated": truncated}
 
 
 def _priced_as_flown(obs: Obs, lag: Any, xp: Any) -> bool:
     """No separate pricing: none asked, or every UAV's fit trusted (the same coast as flown)."""
     c = obs.deadline_coast_s
-    return c is None or xp.all(c == lag + obs.dead_s)
+    return c is None or xp.all(xp.abs(c - (lag + obs.dead_s)) <= SAME_COAST_S)
 
 
 def _priced(pred: dict, obs: Obs, xp: Any) -> dict:
@@ -563,7 +565,39 @@ def _steer(
     # positive feedback until phi leaves the band, then a flip (SITL: +-0.7 rad/s bursts on
     # straight legs every second). Outside the band both forms are the same.
     omega_p = xp.clip(omega_ff + k_eff * wrap_pi(geo["phi"] - side * p_d, xp), -wbar, wbar)
+    # The last metres: closer than the coast, the predicted pose is truncated (it must not fly
+    # past the target) and the bearing loop steers on a pose the command cannot reach in time.
+    # There the rate is the one whose lagged response passes through the target (``_last_metres``).
+    u_last, ahead = _last_metres(pred, obs, wbar, xp)
+    last = xp.logical_and(
+        xp.logical_and(optimal, xp.logical_not(geo["in_d"])), xp.logical_and(pred["truncated"], ahead)
+    )
+    omega_p = xp.where(last, u_last, omega_p)
     return xp.where(geo["in_d"], -side * wbar, omega_p), p_d, absorbing
+
+
+def _last_metres(pred: dict, obs: Obs, wbar: Any, xp: Any) -> tuple[Any, Any]:
+    """The held yaw rate u whose lagged response takes the course through the target, from the
+    filtered pose (small angles); and whether the target is ahead (where this holds).
+
+    Over the time to go T = r / v the heading relative to the line of sight is -phi plus the
+    turn; the rate is w_a for the dead time d, then u + (w_a - u) exp(-s' / tau). The lateral
+    miss v (-phi T + int_0^T (T - s) rate(s) ds) is zero for
+    u = (phi T - w_a (T^2 / 2 - B)) / B,  B = T'^2 / 2 - tau T' + tau^2 (1 - exp(-T' / tau)),
+    T' = T - d: the zero-effort miss nulled by a constant command (for tau -> 0, u = 2 v phi / r,
+    proportional navigation of gain 2). Once T' is shorter than a control period the command
+    cannot act before the target: it holds the rate flown. (The optimal single-lag guidance
+    gain, 3 and more, missed more 1 cm discs on the `px4` plant: 4 of 336 against 1.)
+    """
+    v = obs.speed_m_s
+    r, phi = heading_to_target(pred["ex"], pred["ey"], pred["eth"], obs.xt_m, obs.yt_m)
+    t_go = r / v
+    tau = xp.maximum(pred["lag"], 1e-3)
+    t1 = xp.maximum(t_go - obs.dead_s, 0.0)
+    b = 0.5 * t1 * t1 - tau * t1 + tau * tau * (1.0 - xp.exp(-t1 / tau))
+    acts = t1 > pred["hold"]
+    u = (phi * t_go - pred["w_a"] * (0.5 * t_go * t_go - b)) / xp.where(acts, xp.maximum(b, 1e-12), 1.0)
+    return xp.clip(xp.where(acts, u, pred["w_a"]), -wbar, wbar), xp.abs(phi) < 0.5 * PI
 
 
 def _monitor(team: dict, com: dict, obs: Obs, state: LawState, cfg: LawConfig, xp: Any) -> dict:
