@@ -8,10 +8,13 @@ Lifecycle, every transition logged with its reason:
 - Before CONNECT: the team's keys (``--keys`` / ``comms.keys_dir``, see :mod:`companion.io.keys`);
   without this UAV's key it refuses to start unless ``comms.auth = "none"``.
 - READY: announce readiness over Zenoh, wait until every UAV of the mission is ready, start at
-  the agreed epoch (last ready stamp + ``flight.start_delay_s``) and name the run (every
-  member's boot id and that epoch, :meth:`companion.io.peers.PeerLink.agree_run`); stream hover
-  setpoints and switch to offboard before it (bounded retries). Two live companions for one
-  UAV stop the start.
+  the agreed epoch (last ready stamp + ``flight.start_delay_s`` + the flying start's time) and
+  name the run (every member's boot id and that epoch,
+  :meth:`companion.io.peers.PeerLink.agree_run`); stream hover setpoints and switch to offboard
+  before it (bounded retries). Two live companions for one UAV stop the start. The flying start
+  (:mod:`companion.core.runup`): in offboard, move to a point behind the start pose, hold it on
+  the start heading, and ``flight.runup_s`` before the epoch fly straight ahead at speed, so
+  that the law begins at speed where the mission puts the UAV.
 - FLY: at ``control.rate_hz``: newest pose carried to now by its age, the heading taken as the
   measured course (a multicopter moves along its velocity, which lags its nose), the law (the
   same core function as the simulator),
@@ -44,7 +47,7 @@ from mavsdk.asyncio.plugins.telemetry import FlightMode
 from companion import clock
 from companion.auth import uav_principal
 from companion.config import ConfigError, MissionConfig, cbf_config, ident_config, law_config, velocity_ident_config
-from companion.core import cbf, ident, velocity_ident
+from companion.core import cbf, ident, runup, velocity_ident
 from companion.core.law import LawState, Obs, hold_value, receding_cause, step
 from companion.core.metrics import pass_distance_m
 from companion.core.setpoint import body_to_world, shape
@@ -387,6 +390,7 @@ class Node:
         period = 1.0 / cfg.control.rate_hz
         end_mono_s = time.monotonic() + cfg.flight.ready_timeout_s
         start_epoch = None
+        start: tuple[float, float] | None = None  # the run-up's hover point (the flying start)
         streamed_since = None
         tries = 0
         next_try_mono_s = 0.0
@@ -399,15 +403,16 @@ class Node:
                 u, boots = next(iter(self.peers.conflicts.items()))
                 raise Abort(f"two companions speak for UAV {u} (boots {', '.join(sorted(boots))}): stop the stale one")
             if start_epoch is None and team <= set(self.peers.ready):
-                start_epoch = max(self.peers.ready[i] for i in team) + cfg.flight.start_delay_s
+                start_epoch = max(self.peers.ready[i] for i in team) + cfg.start_lead_s()
                 run = self.peers.agree_run(start_epoch)
                 self.event(f"team ready: start at epoch {start_epoch:.3f}, run {run}")
+                start = self._flying_start()
                 ready_seen_mono_s = time.monotonic()
             if start_epoch is not None and not clock_checked and time.monotonic() - ready_seen_mono_s > 0.5:
                 clock_checked = True  # half a second of two-way ready traffic, before offboard
                 self._check_clocks()
             if start_epoch is not None:
-                await self._hover_setpoint()
+                await self._start_setpoint(start, start_epoch)
                 streamed_since = streamed_since or time.monotonic()
                 in_offboard = self.offboard_ack_mono_s is not None
                 if not in_offboard and time.monotonic() - streamed_since > 1.2 and time.monotonic() >= next_try_mono_s:
@@ -426,10 +431,75 @@ class Node:
                 if clock.now_s() >= start_epoch:
                     if self.offboard_ack_mono_s is None:
                         raise Abort("not in offboard at the start epoch")
+                    self._log_start(start)
                     return start_epoch
             if time.monotonic() > end_mono_s:
                 raise Abort("team not ready in time")
             await asyncio.sleep(period)
+
+    def _flying_start(self) -> tuple[float, float] | None:
+        """Where this UAV's run-up begins (None: ``flight.runup_s`` = 0, start from the hover).
+
+        2/3 v ``runup_s`` behind the start pose on its heading (:mod:`companion.core.runup`);
+        the config's load checked it against the arena.
+        """
+        u, t = self.uav, self.o.cfg.flight.runup_s
+        if t <= 0.0:
+            return None
+        length = runup.runup_length_m(u.speed_m_s, t)
+        x0, y0 = runup.runup_point(u.x_m, u.y_m, u.theta_rad, length)
+        self.event(
+            f"flying start: hover {length:.2f} m behind the start pose, then {t:.1f} s straight at {u.speed_m_s} m/s"
+        )
+        return x0, y0
+
+    async def _start_setpoint(self, start: tuple[float, float] | None, start_epoch: float) -> None:
+        """Before the start epoch: the hover (until offboard is granted), then the move to the
+        run-up point, then the run-up along the start heading (:mod:`companion.core.runup`)."""
+        p = self.ap.pose()
+        if start is None or p is None or self.offboard_ack_mono_s is None:
+            await self._hover_setpoint()
+            return
+        u, t_r = self.uav, self.o.cfg.flight.runup_s
+        to_epoch_s = start_epoch - clock.now_s()
+        if to_epoch_s > t_r:
+            fwd, left, rate = runup.hold_command(
+                p.x_m, p.y_m, p.theta_rad, start[0], start[1], u.theta_rad, u.max_yaw_rate_rad_s
+            )
+        else:
+            vcfg = velocity_ident_config(self.o.cfg, self.velocity_gains)  # the believed loop, as the lead has it
+            fwd, left, rate = runup.runup_command(
+                p.x_m,
+                p.y_m,
+                p.theta_rad,
+                p.vx_m_s,
+                p.vy_m_s,
+                u.x_m,
+                u.y_m,
+                u.theta_rad,
+                u.speed_m_s,
+                u.max_yaw_rate_rad_s,
+                vcfg.prior_lag_s,
+                vcfg.prior_integral_1_s,
+                t_r,
+                to_epoch_s,
+            )
+        await self.ap.send_setpoint(fwd, self._down(p), rate, left)
+        self.last_setpoint_mono_s = time.monotonic()
+
+    def _log_start(self, start: tuple[float, float] | None) -> None:
+        p = self.ap.pose()
+        if start is None or p is None:
+            return
+        u = self.uav
+        dx, dy = p.x_m - u.x_m, p.y_m - u.y_m
+        c, s = math.cos(u.theta_rad), math.sin(u.theta_rad)
+        self.event(
+            f"flying start: at the epoch {dx * c + dy * s:+.2f} m past the start pose, {dy * c - dx * s:+.2f} m to"
+            " its left,"
+            f" {math.hypot(p.vx_m_s, p.vy_m_s):.2f} m/s on course {math.degrees(p.course_rad(0.1)):.0f} deg"
+            f" (start heading {math.degrees(u.theta_rad):.0f} deg)"
+        )
 
     async def _hover_setpoint(self) -> None:
         p = self.ap.pose()

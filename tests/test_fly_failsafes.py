@@ -166,7 +166,7 @@ def test_offboard_refused_bounded_retries_then_abort(tmp_path: Path) -> None:
 
 
 def test_leaving_the_arena_means_hold(tmp_path: Path) -> None:
-    arena = "[arena]\nenabled = true\nx_min_m = 11.0\nx_max_m = 14.0\ny_min_m = -4.0\ny_max_m = 1.0\nz_max_m = 3.0\n"
+    arena = "[arena]\nenabled = true\nx_min_m = 11.0\nx_max_m = 14.5\ny_min_m = -4.0\ny_max_m = 1.0\nz_max_m = 3.0\n"
     node, fake, rc = asyncio.run(fly_one(tmp_path, 38, extra=arena))
     assert rc == 1 and "left the arena" in node.result
     assert fake.mode == px4.HOLD

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import signal
 import subprocess
 import sys
@@ -88,7 +89,7 @@ def test_a_child_killed_mid_replay_fails_the_replay_and_leaves_nothing(tmp_path:
     end = time.monotonic() + 60
     while not victim and time.monotonic() < end:
         time.sleep(0.5)
-        if (tmp_path / "kill" / "uav2.csv").exists() and "fly" in (tmp_path / "kill" / "uav2.csv").read_text():
+        if (tmp_path / "kill" / "uav2.csv").exists() and "ready -> fly" in (tmp_path / "kill" / "uav2.csv").read_text():
             victim = pgrep(f"fly --config {cfg} --uav 2")
     assert victim, "the flight never started"
     subprocess.run(["kill", "-9", *victim])
@@ -189,6 +190,26 @@ def test_sitl_fake_flies_a_plant_the_companion_was_not_told_and_it_identifies_it
         course, velocity = found[-1]
         assert 0.28 <= course <= 0.42, (uid, found)  # within 20 % of what the fake flies, not the belief
         assert 0.24 <= velocity <= 0.36, (uid, found)
+
+
+def test_a_px4_vehicle_hovering_at_its_start_takes_a_flying_start_and_the_team_does_not_go_round(
+    tmp_path: Path,
+) -> None:
+    """The paper's Sim-1 group 3 file, the fakes flying the px4 velocity PID (yaw lag 0.2 s), the
+    companions told nothing. Started from the hover at the start poses the team went round
+    (ratio 3.18: a UAV still gathering speed turned at full rate with its course far behind
+    the nose, missed, looped and raised the deadline 4 s). Now each passes its start pose at
+    speed on its heading at the epoch, and the team arrives at the first attempt."""
+    cfg = tmp_path / "g3.toml"
+    cfg.write_text((ROOT / "mission_configs" / "sim1_group3.toml").read_text())
+    sets = ["--set", "plant.model=px4", "--set", "plant.yaw_rate_lag_s=0.2"]
+    (s,) = replay_json(str(cfg), "--out", str(tmp_path), *sets, timeout_s=300)
+    assert s["arrived"] == 5 and s["spread_s"] <= 0.10 and s["ratio"] <= 1.20, s
+    pattern = re.compile(r"at the epoch ([-+.\d]+) m past the start pose, ([-+.\d]+) m to its left, ([.\d]+) m/s")
+    for u in range(1, 6):
+        text = (tmp_path / "g3" / f"uav{u}.csv").read_text()
+        along, left, speed = (float(g) for g in pattern.search(text).groups())
+        assert abs(along) <= 0.1 and abs(left) <= 0.05 and abs(speed - 1.0) <= 0.05, (u, along, left, speed)
 
 
 def test_two_companions_head_on_pass_apart_on_each_others_said_positions(tmp_path: Path) -> None:

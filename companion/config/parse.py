@@ -160,6 +160,12 @@ def _validate(cfg: MissionConfig) -> None:
     if box is not None:
         if not (box.x_min_m < box.x_max_m and box.y_min_m < box.y_max_m and box.z_max_m > 0):
             raise ConfigError("arena: needs x_min_m < x_max_m, y_min_m < y_max_m and z_max_m > 0")
+        for i, (x, y) in enumerate(cfg.runup_bounds()):
+            if not box.contains(x, y):
+                raise ConfigError(
+                    f"uav[{i}]: its flying start hovers behind its start pose at ({x:.2f}, {y:.2f}), outside the"
+                    " arena: widen the arena or shorten flight.runup_s"
+                )
     if k.graph == "edges":
         for j, (a_id, b_id) in enumerate(k.edges):
             for x in (a_id, b_id):

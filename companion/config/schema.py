@@ -8,7 +8,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-from companion.core import graph
+from companion.core import graph, runup
 from companion.core.law import LawTuning, knob
 
 GRAPHS = ("ring", "chain", "complete", "edges")
@@ -206,6 +206,12 @@ class Flight:
     max_clock_offset_s: float = doc(0.05, "a peer clock this far off (chrony): refuse to start", low=0.0, strict=True)
     watchdog_s: float = doc(0.4, "no fresh setpoint this long: the watchdog commands Hold", low=0.0, strict=True)
     start_delay_s: float = doc(3.0, "the agreed start is this long after the last UAV was ready", low=0.0)
+    runup_s: float = doc(
+        2.5,
+        "the flying start: accelerate straight for this long before the start epoch, from a hover"
+        " behind the start pose, so the law begins at speed (0: start from the hover at the start pose)",
+        low=0.0,
+    )
     ready_timeout_s: float = doc(120.0, "abort if the team is not ready by then", low=0.0, strict=True)
     offboard_retries: int = doc(5, "offboard start attempts before aborting", low=1)
     land_on_arrival: bool = doc(True, "after the arrival: Hold, then Land")
@@ -372,6 +378,9 @@ class MissionConfig:
             return None
         xs = [c for u in self.uavs for c in (u.x_m, u.target_x_m)]
         ys = [c for u in self.uavs for c in (u.y_m, u.target_y_m)]
+        for x, y in self.runup_bounds():
+            xs.append(x)
+            ys.append(y)
         margin = a.margin_m if a.margin_m is not None else 3.0 * max(u.rho_m for u in self.uavs) + 1.0
         pick = lambda given, derived: derived if given is None else given  # noqa: E731
         return Box(
@@ -381,6 +390,16 @@ class MissionConfig:
             pick(a.y_max_m, max(ys) + margin),
             pick(a.z_max_m, self.mission.altitude_m + 2.0),
         )
+
+    def runup_bounds(self) -> list[tuple[float, float]]:
+        """Where each UAV's flying start hovers (:mod:`companion.core.runup`), inside the arena."""
+        t = self.flight.runup_s
+        return [runup.runup_point(u.x_m, u.y_m, u.theta_rad, runup.runup_length_m(u.speed_m_s, t)) for u in self.uavs]
+
+    def start_lead_s(self) -> float:
+        """From the last UAV ready to the start epoch: ``start_delay_s`` and the flying start's
+        move and run-up (the same for every UAV, so that all agree on the epoch)."""
+        return self.flight.start_delay_s + runup.lead_time_s(max(u.speed_m_s for u in self.uavs), self.flight.runup_s)
 
     def index_of(self, uav_id: int) -> int:
         for i, u in enumerate(self.uavs):

@@ -568,11 +568,10 @@ def _steer(
     # The last metres: closer than the coast, the predicted pose is truncated (it must not fly
     # past the target) and the bearing loop steers on a pose the command cannot reach in time.
     # There the rate is the one whose lagged response passes through the target (``_last_metres``).
-    u_last, ahead = _last_metres(pred, obs, wbar, xp)
-    last = xp.logical_and(
-        xp.logical_and(optimal, xp.logical_not(geo["in_d"])), xp.logical_and(pred["truncated"], ahead)
-    )
-    omega_p = xp.where(last, u_last, omega_p)
+    last = xp.logical_and(xp.logical_and(optimal, xp.logical_not(geo["in_d"])), pred["truncated"])
+    if xp.any(last):  # only there (one UAV: most ticks skip it)
+        u_last, ahead = _last_metres(pred, obs, wbar, xp)
+        omega_p = xp.where(xp.logical_and(last, ahead), u_last, omega_p)
     return xp.where(geo["in_d"], -side * wbar, omega_p), p_d, absorbing
 
 
@@ -587,7 +586,7 @@ def _last_metres(pred: dict, obs: Obs, wbar: Any, xp: Any) -> tuple[Any, Any]:
     T' = T - d: the zero-effort miss nulled by a constant command (for tau -> 0, u = 2 v phi / r,
     proportional navigation of gain 2). Once T' is shorter than a control period the command
     cannot act before the target: it holds the rate flown. (The optimal single-lag guidance
-    gain, 3 and more, missed more 1 cm discs on the `px4` plant: 4 of 336 against 1.)
+    gain, 3 and more, missed more 1 cm discs on the `px4` plant: 4 of 336 against 3.)
     """
     v = obs.speed_m_s
     r, phi = heading_to_target(pred["ex"], pred["ey"], pred["eth"], obs.xt_m, obs.yt_m)
