@@ -304,12 +304,7 @@ def cmd_faults(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    import signal
-
-    def interrupted(*_: object) -> None:
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGTERM, interrupted)  # stop the children on SIGTERM too, as on Ctrl-C
+    harness("replay").stop_children_on_sigterm()
     try:
         if args.faults:
             return cmd_faults(args)

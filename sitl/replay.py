@@ -68,6 +68,17 @@ class Plan:
     may_leave: frozenset[int] = frozenset()  # indices whose companion may end without arriving
 
 
+def stop_children_on_sigterm() -> None:
+    """SIGTERM (systemctl stop, a CI timeout, ``kill``) as Ctrl-C: the runs' ``KeyboardInterrupt``
+    path stops every child and writes the evidence, where the default would leave orphans."""
+    import signal
+
+    def interrupted(*_: object) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, interrupted)
+
+
 def mocap_plan(cfg: MissionConfig, port_offset: int = 0, rate_hz: float = 100.0) -> Plan:
     """Every UAV on motion capture, as in a lab: each fake autopilot has no GPS (``--vision``) and
     streams its true pose through the mocap bridge (``sitl.mocap``, the ``[mocap]`` frame, signed);

@@ -152,14 +152,9 @@ def sitl_belief_sets(plant_sets: list[str], belief: float | None) -> list[str]:
 def sitl_main() -> None:
     """The paper's own files (R = 1 cm, ``[vehicle]`` absent) in SITL, one run per cell, in turn
     (each run is real time on every core)."""
-    import signal
+    from .replay import ReplayError, run_sitl, stop_children_on_sigterm
 
-    from .replay import ReplayError, run_sitl
-
-    def interrupted(*_: object) -> None:
-        raise KeyboardInterrupt
-
-    signal.signal(signal.SIGTERM, interrupted)  # stop the children on SIGTERM too, as on Ctrl-C
+    stop_children_on_sigterm()
 
     print("| plant the fakes fly | told | " + " | ".join(SITL_ORDER) + " |")
     print("|---|---|" + "---|" * len(SITL_ORDER))

@@ -136,7 +136,9 @@ def test_ring10_ten_companions_on_two_cores_arrive_together(tmp_path: Path) -> N
     assert 0 < s["timing"]["rate_hz"] <= 50.5, s["timing"]
 
 
-def test_ctrl_c_stops_every_child_and_keeps_the_logs(tmp_path: Path) -> None:
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_ctrl_c_stops_every_child_and_keeps_the_logs(tmp_path: Path, sig: signal.Signals) -> None:
+    """Ctrl-C (SIGINT) or ``kill`` / a CI timeout (SIGTERM): no orphans, the evidence written."""
     cfg = tmp_path / "sigint.toml"
     cfg.write_text((ROOT / "mission_configs" / "sitl" / "table1_set1.toml").read_text())
     p = subprocess.Popen(
@@ -152,7 +154,7 @@ def test_ctrl_c_stops_every_child_and_keeps_the_logs(tmp_path: Path) -> None:
         time.sleep(0.3)
     assert log.exists() and "-> fly" in log.read_text(), "the flight never started"
     assert pgrep(str(cfg))  # children running
-    p.send_signal(signal.SIGINT)  # what Ctrl-C sends to the foreground process
+    p.send_signal(sig)  # what Ctrl-C sends to the foreground process; or kill's default
     _, err = p.communicate(timeout=30)
     assert p.returncode == 130 and "interrupted" in err
     time.sleep(0.5)

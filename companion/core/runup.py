@@ -108,7 +108,7 @@ def runup_command(
     speed_m_s: Any,
     wbar_rad_s: Any,
     lag_s: Any,
-    integral_1_s: float,
+    integral_1_s: Any,
     runup_s: float,
     to_epoch_s: Any,
 ) -> tuple[Any, Any, Any]:
@@ -128,10 +128,11 @@ def runup_command(
     dx, dy = x_m - x_start_m, y_m - y_start_m
     along = dx * c0 + dy * s0  # past the start pose along its heading [m] (negative: behind it)
     ref, ref_speed, ref_acc = runup_reference(speed_m_s, runup_s, to_epoch_s)
-    if integral_1_s > 0.0:  # the part of the acceleration the loop's integral already supplies
-        t = xp.clip(runup_s - to_epoch_s, 0.0, runup_s)
-        ti = 1.0 / integral_1_s
-        ref_acc = ref_acc - 2.0 * speed_m_s / runup_s * ((1.0 + ti / runup_s) * (1.0 - xp.exp(-t / ti)) - t / runup_s)
+    # Less the part of the acceleration the loop's integral already supplies: the reference's
+    # acceleration low-passed over tau_i (0 for no integral: tau_i -> infinity).
+    t = xp.clip(runup_s - to_epoch_s, 0.0, runup_s)
+    ti = 1.0 / xp.maximum(integral_1_s, 1e-9)
+    ref_acc = ref_acc - 2.0 * speed_m_s / runup_s * ((1.0 + ti / runup_s) * (1.0 - xp.exp(-t / ti)) - t / runup_s)
     speed_along = vx_m_s * c0 + vy_m_s * s0
     ahead = ref_speed + lag_s * ref_acc + ALONG_GAIN_1_S * (ref - along) + SPEED_GAIN * (ref_speed - speed_along)
     ahead = xp.clip(ahead, 0.0, SPEED_CAP * speed_m_s)
