@@ -390,7 +390,7 @@ class Node:
         period = 1.0 / cfg.control.rate_hz
         end_mono_s = time.monotonic() + cfg.flight.ready_timeout_s
         start_epoch = None
-        start: tuple[float, float] | None = None  # the run-up's hover point (the flying start)
+        start: tuple[float, float, float, float] | None = None  # the flying start (_flying_start)
         streamed_since = None
         tries = 0
         next_try_mono_s = 0.0
@@ -437,23 +437,22 @@ class Node:
                 raise Abort("team not ready in time")
             await asyncio.sleep(period)
 
-    def _flying_start(self) -> tuple[float, float] | None:
-        """Where this UAV's run-up begins (None: ``flight.runup_s`` = 0, start from the hover).
-
-        2/3 v ``runup_s`` behind the start pose on its heading (:mod:`companion.core.runup`);
-        the config's load checked it against the arena.
-        """
+    def _flying_start(self) -> tuple[float, float, float, float] | None:
+        """Where this UAV's run-up begins and the believed velocity loop it leads through (lag,
+        1 / tau_i); None: ``flight.runup_s`` = 0, start from the hover. The point is the
+        config's (``MissionConfig.runup_bounds``, checked against the arena at load)."""
         u, t = self.uav, self.o.cfg.flight.runup_s
         if t <= 0.0:
             return None
-        length = runup.runup_length_m(u.speed_m_s, t)
-        x0, y0 = runup.runup_point(u.x_m, u.y_m, u.theta_rad, length)
+        x0, y0 = self.o.cfg.runup_bounds()[self.idx]
+        vcfg = velocity_ident_config(self.o.cfg, self.velocity_gains)  # the believed loop, as the lead has it
         self.event(
-            f"flying start: hover {length:.2f} m behind the start pose, then {t:.1f} s straight at {u.speed_m_s} m/s"
+            f"flying start: hover {math.hypot(x0 - u.x_m, y0 - u.y_m):.2f} m behind the start pose,"
+            f" then {t:.1f} s straight at {u.speed_m_s} m/s"
         )
-        return x0, y0
+        return x0, y0, vcfg.prior_lag_s, vcfg.prior_integral_1_s
 
-    async def _start_setpoint(self, start: tuple[float, float] | None, start_epoch: float) -> None:
+    async def _start_setpoint(self, start: tuple[float, float, float, float] | None, start_epoch: float) -> None:
         """Before the start epoch: the hover (until offboard is granted), then the move to the
         run-up point, then the run-up along the start heading (:mod:`companion.core.runup`)."""
         p = self.ap.pose()
@@ -467,7 +466,6 @@ class Node:
                 p.x_m, p.y_m, p.theta_rad, start[0], start[1], u.theta_rad, u.max_yaw_rate_rad_s
             )
         else:
-            vcfg = velocity_ident_config(self.o.cfg, self.velocity_gains)  # the believed loop, as the lead has it
             fwd, left, rate = runup.runup_command(
                 p.x_m,
                 p.y_m,
@@ -479,15 +477,15 @@ class Node:
                 u.theta_rad,
                 u.speed_m_s,
                 u.max_yaw_rate_rad_s,
-                vcfg.prior_lag_s,
-                vcfg.prior_integral_1_s,
+                start[2],
+                start[3],
                 t_r,
                 to_epoch_s,
             )
         await self.ap.send_setpoint(fwd, self._down(p), rate, left)
         self.last_setpoint_mono_s = time.monotonic()
 
-    def _log_start(self, start: tuple[float, float] | None) -> None:
+    def _log_start(self, start: tuple[float, float, float, float] | None) -> None:
         p = self.ap.pose()
         if start is None or p is None:
             return

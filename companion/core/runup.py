@@ -28,7 +28,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from companion.core.xp import namespace
+from companion.core.xp import namespace, wrap_pi
 
 HOLD_SPEED_M_S = 1.0  # the fastest the hover moves towards the run-up point
 HOLD_GAIN_1_S = 1.5  # velocity towards the point per metre of error (a P loop, as PX4's position hold)
@@ -75,9 +75,7 @@ def _to_body(vx: Any, vy: Any, theta_rad: Any, xp: Any) -> tuple[Any, Any]:
 
 
 def _heading_rate(theta_rad: Any, theta_goal_rad: Any, wbar_rad_s: Any, xp: Any) -> Any:
-    d = theta_goal_rad - theta_rad
-    err = xp.arctan2(xp.sin(d), xp.cos(d))
-    return xp.clip(YAW_GAIN_1_S * err, -wbar_rad_s, wbar_rad_s)
+    return xp.clip(YAW_GAIN_1_S * wrap_pi(theta_goal_rad - theta_rad, xp), -wbar_rad_s, wbar_rad_s)
 
 
 def hold_command(
