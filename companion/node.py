@@ -176,6 +176,7 @@ class Node:
         self.avoid_ticks = 0  # ticks on which the filter changed the law's rate
         self.avoid_infeasible = 0  # ... and on which no rate met every constraint
         self.velocity_gains: tuple[float, float, float] | None = None  # the autopilot's MPC_XY_VEL_*_ACC (preflight)
+        self.roll_p_1_s: float | None = None  # ... and its MC_ROLL_P: the attitude's lag the setpoint leads
         self.state = State.CONNECT
         target = (self.uav.target_x_m, self.uav.target_y_m, self.uav.speed_m_s, self.uav.max_yaw_rate_rad_s)
         self.flog = (
@@ -347,6 +348,7 @@ class Node:
         except Exception as exc:  # noqa: BLE001 - a missing param is a warning, not a stop
             self.event(f"warning: cannot read COM_OF_LOSS_T ({exc})")
         self.velocity_gains = await self._velocity_gains()
+        self.roll_p_1_s = await self._roll_p()
 
     async def _velocity_gains(self) -> tuple[float, float, float] | None:
         """The autopilot's horizontal velocity PID (``MPC_XY_VEL_P_ACC``, ``_I_ACC``, ``_D_ACC``):
@@ -364,6 +366,20 @@ class Node:
             f" prior lag {lag:.3f} s, integral time {1.0 / rate if rate > 0 else float('inf'):.2f} s"
         )
         return gains
+
+    async def _roll_p(self) -> float | None:
+        """The autopilot's attitude gain ``MC_ROLL_P`` [1/s]: its tilt follows a demand through
+        about 1 / ``MC_ROLL_P``, which the setpoint leads (core/setpoint.py, the attitude's lag).
+        None, with an event, when it does not report it (no attitude lag led)."""
+        try:
+            roll_p = float(await self.ap.param.get_param_float("MC_ROLL_P"))
+        except Exception as exc:  # noqa: BLE001 - not a PX4, or an older one: no attitude lead
+            self.event(f"attitude loop: no MC_ROLL_P from the autopilot ({exc}); no attitude lag led")
+            return None
+        d = self.velocity_gains[2] if self.velocity_gains is not None else 0.0
+        lag = velocity_ident.attitude_lag_from_gains(roll_p, d)
+        self.event(f"attitude loop: the autopilot's MC_ROLL_P {roll_p:g}: the setpoint leads a {lag:.3f} s lag")
+        return roll_p if roll_p > 0.0 else None
 
     async def _arm_and_takeoff(self) -> None:
         alt = self.o.cfg.mission.altitude_m
@@ -516,11 +532,12 @@ class Node:
         icfg = ident_config(cfg)
         istate = ident.IdentState.initial(1, icfg)
         omega_prev = 0.0  # the command held over the period that ends at this tick
-        vcfg = velocity_ident_config(cfg, self.velocity_gains)  # the velocity loop, led away in the setpoint
+        vcfg = velocity_ident_config(cfg, self.velocity_gains, self.roll_p_1_s)  # the loop, led away in the setpoint
         vstate = velocity_ident.VelocityIdentState.initial(1, vcfg)
         next_ident_log = 5.0
         trim = 0.0  # the forward-speed trim (core/setpoint.speed_trim)
         slow = (0.0, 0.0)  # the turn's acceleration the velocity loop's integral supplies (core/setpoint.py)
+        w_nose_prev: float | None = None  # the nose's rate a tick ago (its change: the attitude's lead)
         period = 1.0 / cfg.control.rate_hz
         radius = cfg.mission.arrival_radius_m
         next_tick_mono_s = time.monotonic()
@@ -550,7 +567,7 @@ class Node:
                 obs = self._obs(pose.x_m, pose.y_m, pose.theta_rad, now_epoch_s)
                 value, lstate = hold_value(obs, lstate, lcfg, float(istate.lag_s[0]) + period)
                 istate, omega_prev = ident.restart(istate), 0.0
-                vstate, slow = velocity_ident.restart(vstate), (0.0, 0.0)
+                vstate, slow, w_nose_prev = velocity_ident.restart(vstate), (0.0, 0.0), None
                 await self.ap.send_setpoint(0.0, 0.0, 0.0)
                 self.last_setpoint_mono_s = time.monotonic()
                 self.peers.publish(float(value), cfg.control.law, "fly")
@@ -601,6 +618,9 @@ class Node:
             down = self._down(pose)
             gyro = self.ap.yaw_rate_enu_rad_s()  # the nose's measured rate; else the law's model of it
             w_nose = float(lstate.omega_act) if gyro is None else gyro
+            held_s = period if elapsed_s is None else elapsed_s
+            w_dot = 0.0 if w_nose_prev is None or held_s <= 0.0 else (w_nose - w_nose_prev) / held_s
+            w_nose_prev = w_nose
             speed_now = math.hypot(pose.vx_m_s, pose.vy_m_s)  # the speed it flies, held at the one it plans on
             c = cfg.control
             forward, left, trim, slow = shape(
@@ -610,12 +630,14 @@ class Node:
                 speed_now,
                 w_nose,
                 pose.theta_rad,
-                period if elapsed_s is None else elapsed_s,
+                held_s,
                 float(vstate.lag_s[0]),
                 float(vstate.integral_1_s[0]),
                 c.speed_hold_s,
                 c.speed_trim_max,
                 fresh and speed_now >= 0.8 * u.speed_m_s,
+                vcfg.attitude_lag_s,
+                w_dot,
             )
             if cfg.control.identify:
                 sp = body_to_world(forward, left, pose.theta_rad + 0.5 * period * w_nose)  # turned with the nose

@@ -33,7 +33,7 @@ from companion.core.metrics import close_pairs, lower_bound, spread
 from companion.core.setpoint import body_to_world, shape
 from companion.report import flags
 
-from .plant import Plant, plant_params, reported_velocity_gains
+from .plant import Plant, plant_params, reported_roll_p, reported_velocity_gains
 
 
 @dataclass
@@ -150,11 +150,13 @@ def run(
     w_cmd = np.zeros(n)
     fwd, left = v_cmd.copy(), np.zeros(n)
     slow = (np.zeros(n), np.zeros(n))  # the turn's acceleration the velocity loop's integral supplies (setpoint)
+    w_nose_prev = None  # the nose's rate a tick ago (its change: the attitude's lead)
     trim = np.zeros(n)  # the forward-speed trim (setpoint.speed_trim): the companion holds the speed it plans on
     lcfg = law_config(cfg)
     icfg = ident_config(cfg)
     istate = ident.IdentState.initial(n, icfg)
-    vcfg = velocity_ident_config(cfg, reported_velocity_gains(cfg.plant))  # as `companion fly` reads them
+    # the autopilot's own loop, as `companion fly` reads it
+    vcfg = velocity_ident_config(cfg, reported_velocity_gains(cfg.plant), reported_roll_p(cfg.plant))
     vstate = velocity_ident.VelocityIdentState.initial(n, vcfg)
     state = LawState.initial(n)
     net = _Network(cfg, dt, rng)
@@ -254,6 +256,9 @@ def run(
             # The setpoint as the companion sends it: led by the nose's measured rate (the gyro)
             # and the identified velocity lag (setpoint.body_velocity), held for the period.
             w_nose = plant.rate.copy()
+            # its change per second over the tick (the attitude's lead, setpoint.body_velocity)
+            w_dot = np.zeros(n) if w_nose_prev is None else (w_nose - w_nose_prev) / hold_s
+            w_nose_prev = w_nose
             c = cfg.control
             fwd, left, trim, slow = shape(
                 trim,
@@ -268,6 +273,8 @@ def run(
                 c.speed_hold_s,
                 c.speed_trim_max,
                 active,
+                vcfg.attitude_lag_s,
+                w_dot,
             )
             fwd_held, left_held = _held(active, fwd, left)  # until the next tick, or until a UAV stops
             if latency_steps:

@@ -267,6 +267,14 @@ def reported_velocity_gains(pl) -> tuple[float, float, float] | None:
     return (pl.vel_p_1_s, pl.vel_i_1_s2, pl.vel_d) if pl.model == "px4" else None
 
 
+def reported_roll_p(pl) -> float | None:
+    """The attitude loop's ``MC_ROLL_P`` [1/s] an autopilot flying this plant reports: a ``px4``
+    plant's tilt follows its demand through ``tilt_lag_s`` = 1 / ``MC_ROLL_P`` (a P on the angle
+    over a fast rate loop, ``src/modules/mc_att_control/mc_att_control_params.yaml``); none for a
+    first-order plant or one with no tilt lag (no such loop to describe)."""
+    return 1.0 / pl.tilt_lag_s if pl.model == "px4" and pl.tilt_lag_s > 0 else None
+
+
 def plant_params(pl, frame: str = "enu") -> PlantParams:
     """A mission's ``[plant]`` (:class:`companion.config.Plant`) for a simulator whose frame is ``frame``.
 

@@ -152,6 +152,13 @@ def velocity_pid_params(vel_p_1_s: float, vel_i_1_s2: float, vel_d: float) -> di
     }
 
 
+def attitude_params(roll_p_1_s: float) -> dict[str, Param]:
+    """The attitude loop's angle gains as PX4 names them (``mc_att_control_params.yaml``:
+    MC_ROLL_P, MC_PITCH_P, desired rate per radian of error; PX4's default 4.0), for a fake whose
+    tilt follows its demand through 1 / ``roll_p_1_s`` (``plant.tilt_lag_s``)."""
+    return {"MC_ROLL_P": Param(float(roll_p_1_s), "float"), "MC_PITCH_P": Param(float(roll_p_1_s), "float")}
+
+
 PARAM_TYPE_REAL32 = 9
 PARAM_TYPE_INT32 = 6
 

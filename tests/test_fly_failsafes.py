@@ -220,4 +220,8 @@ def test_the_velocity_loop_prior_is_the_autopilots_own_gains(tmp_path: Path) -> 
     assert node.velocity_gains == (pytest.approx(1.8), pytest.approx(0.4), pytest.approx(0.2))
     log = events(tmp_path / "uav1.csv")
     assert any(e.startswith("velocity loop: the autopilot's gains P 1.8, I 0.4, D 0.2") for e in log), log[:12]
+    # ... and its attitude gain: the tilt's lag (the plant's 0.1 s) the setpoint leads, over 1 + D
+    assert fake.params["MC_ROLL_P"].value == pytest.approx(10.0) and node.roll_p_1_s == pytest.approx(10.0)
+    lead = "attitude loop: the autopilot's MC_ROLL_P 10: the setpoint leads a 0.083 s lag"
+    assert any(e.startswith(lead) for e in log), log[:14]
     assert rc == 0 and node.result.startswith("arrived"), node.result

@@ -228,3 +228,7 @@ def test_the_velocity_prior_is_the_autopilots_gains_unless_the_mission_says_othe
     told = velocity_ident_config(load(CONFIGS / "sim1_group2.toml", ["vehicle.velocity_lag_s=0.3"]), (1.8, 0.4, 0.2))
     assert told.prior_lag_s == 0.3 and told.prior_integral_1_s == 0.0  # the mission's word wins
     assert velocity_ident_config(cfg) == velocity_ident_config(cfg, None)  # nothing reported: the default
+    # The attitude gain MC_ROLL_P: a tilt lag of 1 / MC_ROLL_P, led as tau_t / (1 + D); none reported, none led
+    assert velocity_ident_config(cfg, (1.8, 0.4, 0.2), 10.0).attitude_lag_s == pytest.approx(0.1 / 1.2)
+    assert velocity_ident_config(cfg, (1.8, 0.4, 0.2), 10.0).prior_lag_s == pytest.approx(2 / 3)
+    assert reported.attitude_lag_s == 0.0 and told.attitude_lag_s == 0.0

@@ -106,3 +106,37 @@ def test_with_no_integral_the_lead_is_the_plain_one() -> None:
     slow = slow_acceleration((0.0, 0.0), 1.0, 0.5, 0.3, DT, 0.0)
     assert slow == (0.0, 0.0)
     assert body_velocity(1.0, 0.5, 0.2, *world_to_body(*slow, 0.3)) == pytest.approx((1.0, 0.1))
+
+
+def _turn_then_straight(attitude_lag_s: float, v: float = 3.0, rate: float = 1.0) -> np.ndarray:
+    """A 3 m/s px4 vehicle (tilt lag 0.1 s, yaw lag 0.2 s) led by the inverse of its PID through
+    a 2.5 s full-rate turn, then told to fly straight: its sideslip (course minus nose) [rad]
+    from the end of the turn on."""
+    plant = Plant(PlantParams(model="px4", yaw_rate_lag_s=0.2, tilt_lag_s=0.1), [0.0], [0.0], [0.0], v)
+    slow, w_prev, slips = (np.zeros(1), np.zeros(1)), None, []
+    for k in range(int(5.0 / DT)):
+        w = plant.rate.copy()
+        w_dot = np.zeros(1) if w_prev is None else (w - w_prev) / DT
+        w_prev = w
+        slow = slow_acceleration(slow, v, w, plant.yaw, DT, np.array([0.4 / 1.8]))
+        fwd, left = body_velocity(v, w, 1.2 / 1.8, *world_to_body(*slow, plant.yaw), attitude_lag_s, w_dot)
+        for _ in range(SUB):
+            plant.step(DT / SUB, fwd, left, np.array([rate if k * DT < 2.5 else 0.0]))
+        slips.append(float(np.angle(np.exp(1j * (plant.course_rad() - plant.yaw))[0])))
+    return np.array(slips[int(2.5 / DT) :])
+
+
+def test_the_lead_of_the_attitudes_lag_keeps_the_course_on_the_nose_after_a_turn() -> None:
+    """The tilt follows the velocity loop's demand through the attitude loop (1 / MC_ROLL_P):
+    led through the PID alone, the course runs on past the nose for a second after the turn
+    (the mechanism of 3 cm misses at 3 m/s in SITL); led through the attitude's lag too
+    (tau_t / (1 + D), on the rate of change of the turn's acceleration) it keeps to the nose."""
+    from companion.core.velocity_ident import attitude_lag_from_gains
+
+    pid_only = _turn_then_straight(0.0)
+    both = _turn_then_straight(attitude_lag_from_gains(1.0 / 0.1, 0.2))
+    assert np.abs(pid_only).max() > 0.04  # rad: 0.12 m/s across the track at 3 m/s
+    assert np.abs(both).max() < 0.4 * np.abs(pid_only).max()
+    late = int(1.0 / DT)  # a second after the turn: the PID-only course still 3 cm/m off the nose
+    assert abs(pid_only[late]) > 0.025 and np.abs(both[late:]).max() < 0.01
+    assert attitude_lag_from_gains(0.0, 0.2) == 0.0  # no such loop: no lead

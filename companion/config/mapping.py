@@ -4,7 +4,7 @@ alike; the plant (what the simulators fly) never enters here, only the belief.""
 
 from __future__ import annotations
 
-from dataclasses import fields
+from dataclasses import fields, replace
 
 from companion.config.schema import MissionConfig
 from companion.core.cbf import CbfConfig
@@ -12,7 +12,7 @@ from companion.core.ident import IdentConfig
 from companion.core.law import LawConfig, LawTuning
 from companion.core.mocap_frame import FrameMap
 from companion.core.pose_screen import ScreenConfig
-from companion.core.velocity_ident import VelocityIdentConfig, prior_from_gains
+from companion.core.velocity_ident import VelocityIdentConfig, attitude_lag_from_gains, prior_from_gains
 
 
 def law_config(cfg: MissionConfig) -> LawConfig:
@@ -43,15 +43,22 @@ def cbf_config(cfg: MissionConfig) -> CbfConfig:
     )
 
 
-def velocity_ident_config(cfg: MissionConfig, gains: tuple[float, float, float] | None = None) -> VelocityIdentConfig:
+def velocity_ident_config(
+    cfg: MissionConfig, gains: tuple[float, float, float] | None = None, roll_p_1_s: float | None = None
+) -> VelocityIdentConfig:
     """The velocity loop's identification: its period is the control period, its prior the belief.
 
     ``gains``: the autopilot's own velocity PID (``MPC_XY_VEL_P_ACC``, ``_I_ACC``, ``_D_ACC``, read
     at preflight; None: not reported) give the prior's lag and integral
     (:func:`companion.core.velocity_ident.prior_from_gains`) unless ``[vehicle] velocity_lag_s``
     says otherwise: what the mission states wins over what the autopilot reports.
+    ``roll_p_1_s``: its attitude loop's ``MC_ROLL_P`` (None: not reported, no attitude lag led),
+    the attitude's lag the setpoint leads (:func:`companion.core.velocity_ident.attitude_lag_from_gains`).
     """
     dt = cfg.control_period_s
+    if roll_p_1_s is not None:
+        tilt = attitude_lag_from_gains(roll_p_1_s, gains[2] if gains is not None else 0.0)
+        return replace(velocity_ident_config(cfg, gains), attitude_lag_s=tilt)
     if gains is not None and cfg.vehicle.velocity_lag_s is None:
         # What the autopilot reports stands until the bank holds a whole memory of its own: the
         # early fits wander (0.68-0.84 s in the first second for PX4's 0.67), and each change of

@@ -17,6 +17,23 @@ integral already supplies in a sustained turn. In the body frame of the nose (EN
 
 With no integral (tau_i infinite: a first-order loop) a_slow is 0 and this is the plain lead
 ``left = tau omega_nose v``, which keeps a first-order loop's velocity on the nose at speed v.
+
+*The attitude's lag.* A multicopter makes its acceleration by tilting, and the tilt follows the
+velocity loop's demand through the attitude loop, about 1 / ``MC_ROLL_P`` s
+(``src/modules/mc_att_control/mc_att_control_params.yaml``: the angle's P gain, desired rate
+per radian over a fast rate loop). With it the loop is tau_t da/dt + (1 + D) a = P e + I int(e),
+whose inverse adds tau ``attitude_lag_s`` times the *rate of change* of the acceleration asked
+for, ``attitude_lag_s`` = tau_t / (1 + D). For a = omega_nose v to the left of the nose, its
+rate in the nose's frame is (-omega_nose^2 v, d(omega_nose)/dt v):
+
+    forward -= tau attitude_lag_s omega_nose^2 v,   left += tau attitude_lag_s d(omega_nose)/dt v
+
+Without it, the course ran on past the nose for a second after every turn: the `px4` plant
+(tilt lag 0.1 s), 1 rad/s at 3 m/s, 0.045 rad of sideslip 0.4-0.6 s after the nose stopped,
+decaying over 1.5 s (0.006 rad with no tilt lag). A fast UAV that had just levelled out on its
+target had its course turn away from it while the law turned the nose in: in SITL a 3 m/s UAV
+held a constant 0.07 rad bearing to its target from 2.6 m to 0.6 m, missed the 1 cm disc by
+3 cm and looped.
 Led that way, PX4's PID got the turn's acceleration twice, from the lead and from its integral:
 +10-15 % of speed after a few seconds of turning and a course that crept on for seconds after
 the turn (a slow mode at 1 / tau_i), a response no lag fits; its UAVs missed the 1 cm disc and
@@ -65,28 +82,43 @@ def shape(
     speed_hold_s: float,
     trim_max: float,
     use: Any = True,
+    attitude_lag_s: Any = 0.0,
+    nose_accel_rad_s2: Any = 0.0,
 ) -> tuple[Any, Any, Any, tuple[Any, Any]]:
     """One tick's body-frame velocity setpoint, as ``companion fly`` and the simulator both send it.
 
     The three stages in order: the speed trim on the measured ground speed (:func:`speed_trim`,
     ``use`` false keeps it), the slow acceleration the loop's integral supplies
     (:func:`slow_acceleration`), the lead of the rest (:func:`body_velocity`), all over the
-    period ``held_s`` the last setpoint was held, at the nose's ``yaw_rad`` and measured rate.
-    Returns ``(forward, left, trim, slow)``: the setpoint [m/s] and the state for the next tick.
+    period ``held_s`` the last setpoint was held, at the nose's ``yaw_rad`` and measured rate
+    (and that rate's change per second, ``nose_accel_rad_s2``, for the attitude's lag
+    ``attitude_lag_s``). Returns ``(forward, left, trim, slow)``: the setpoint [m/s] and the
+    state for the next tick.
     """
     trim = speed_trim(trim, measured_speed_m_s, speed_m_s, held_s, speed_hold_s, trim_max, use)
     speed_sp = speed_m_s * (1.0 + trim)
     slow = slow_acceleration(slow_m_s2, speed_sp, nose_rate_rad_s, yaw_rad, held_s, integral_1_s)
-    forward, left = body_velocity(speed_sp, nose_rate_rad_s, lead_s, *world_to_body(*slow, yaw_rad))
+    forward, left = body_velocity(
+        speed_sp, nose_rate_rad_s, lead_s, *world_to_body(*slow, yaw_rad), attitude_lag_s, nose_accel_rad_s2
+    )
     return forward, left, trim, slow
 
 
 def body_velocity(
-    speed_m_s: Any, nose_rate_rad_s: Any, lead_s: Any, slow_fwd_m_s2: Any = 0.0, slow_left_m_s2: Any = 0.0
+    speed_m_s: Any,
+    nose_rate_rad_s: Any,
+    lead_s: Any,
+    slow_fwd_m_s2: Any = 0.0,
+    slow_left_m_s2: Any = 0.0,
+    attitude_lag_s: Any = 0.0,
+    nose_accel_rad_s2: Any = 0.0,
 ) -> tuple[Any, Any]:
     """(forward, left) body velocity [m/s] for the nose's measured yaw rate (ENU, counter-clockwise),
-    less the lead of the slow acceleration the loop's integral supplies (body frame, m/s^2)."""
-    return speed_m_s - lead_s * slow_fwd_m_s2, lead_s * (nose_rate_rad_s * speed_m_s - slow_left_m_s2)
+    less the lead of the slow acceleration the loop's integral supplies (body frame, m/s^2), plus
+    the lead of the attitude's lag on the rate of change of the turn's acceleration (module docstring)."""
+    tilt = lead_s * attitude_lag_s * speed_m_s  # [s^2 m/s]: 0 for a loop with no attitude lag believed
+    forward = speed_m_s - lead_s * slow_fwd_m_s2 - tilt * nose_rate_rad_s * nose_rate_rad_s
+    return forward, lead_s * (nose_rate_rad_s * speed_m_s - slow_left_m_s2) + tilt * nose_accel_rad_s2
 
 
 def slow_acceleration(

@@ -65,6 +65,7 @@ class VelocityIdentConfig:
     pull_s: float = 1.0  # each candidate is pulled towards the measured velocity with this time constant
     min_evidence: int = 8  # the prior stands until this many excited periods
     integral_evidence: int = 100  # ... and "no integral" until this many (see _estimate)
+    attitude_lag_s: float = 0.0  # the tilt's lag over (1 + D), led in the setpoint; believed, not identified
 
 
 def prior_from_gains(p_1_s: float, i_1_s2: float, d: float) -> tuple[float, float]:
@@ -80,6 +81,18 @@ def prior_from_gains(p_1_s: float, i_1_s2: float, d: float) -> tuple[float, floa
     if not (p_1_s > 0.0 and i_1_s2 >= 0.0 and d >= 0.0):
         raise ValueError(f"velocity PID gains must be P > 0, I >= 0, D >= 0, got {p_1_s}, {i_1_s2}, {d}")
     return (1.0 + d) / p_1_s, i_1_s2 / p_1_s
+
+
+def attitude_lag_from_gains(roll_p_1_s: float, d: float) -> float:
+    """The attitude's lag as the velocity loop sees it [s]: tau_t / (1 + D), tau_t = 1 / ``MC_ROLL_P``.
+
+    PX4's attitude loop is a P on the angle (``MC_ROLL_P``, desired rate per radian of error,
+    ``src/modules/mc_att_control/mc_att_control_params.yaml``) over a rate loop much faster than
+    it, so the tilt follows its setpoint as a first-order lag of 1 / ``MC_ROLL_P``; through the
+    velocity PID's D term on the acceleration (``MPC_XY_VEL_D_ACC``) it acts as tau_t / (1 + D)
+    (:mod:`companion.core.setpoint`). 0 for a gain that makes no loop.
+    """
+    return 1.0 / roll_p_1_s / (1.0 + max(d, 0.0)) if roll_p_1_s > 0.0 else 0.0
 
 
 @dataclass

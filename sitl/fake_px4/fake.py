@@ -18,7 +18,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from companion.core.frames import enu_to_ned, ned_to_enu, yaw_enu_to_ned, yaw_ned_to_enu
 
 from .. import px4
-from ..plant import plant_params, reported_velocity_gains
+from ..plant import plant_params, reported_roll_p, reported_velocity_gains
 from ..vehicle import Setpoint, Vehicle, VehicleParams, VehicleState
 from .commander import LANDED_ON_GROUND, Commander
 from .link import Faults, Link, _Endpoint
@@ -58,6 +58,9 @@ class FakePX4(Link, ParamsCommands, Commander, Telemetry):
         gains = reported_velocity_gains(cfg.vehicle.plant)
         if gains is not None:  # the velocity PID it flies, under PX4's names
             self.params.update(px4.velocity_pid_params(*gains))
+        roll_p = reported_roll_p(cfg.vehicle.plant)
+        if roll_p is not None:  # ... and its attitude loop's angle gain
+            self.params.update(px4.attitude_params(roll_p))
         n, e, d = enu_to_ned(cfg.start_enu[0], cfg.start_enu[1], 0.0)
         self.vehicle = Vehicle(
             cfg.vehicle, VehicleState(n, e, d, yaw_enu_to_ned(cfg.start_enu[2])), random.Random(cfg.seed + cfg.instance)
