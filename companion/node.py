@@ -365,6 +365,9 @@ class Node:
             f"velocity loop: the autopilot's gains P {gains[0]:g}, I {gains[1]:g}, D {gains[2]:g}:"
             f" prior lag {lag:.3f} s, integral time {1.0 / rate if rate > 0 else float('inf'):.2f} s"
         )
+        told = self.o.cfg.vehicle.velocity_lag_s
+        if told is not None:  # a belief about the loop; the gains are the loop (config.velocity_ident_config)
+            self.event(f"velocity loop: [vehicle] velocity_lag_s = {told:g} s set aside for the autopilot's own gains")
         return gains
 
     async def _roll_p(self) -> float | None:

@@ -214,7 +214,7 @@ def test_a_px4_vehicle_that_reports_its_velocity_gains_arrives(name: str) -> Non
     assert s["spread_s"] <= 0.05 and s["ratio"] <= 1.10, (s["spread_s"], s["ratio"])
 
 
-def test_the_velocity_prior_is_the_autopilots_gains_unless_the_mission_says_otherwise() -> None:
+def test_the_velocity_prior_is_the_autopilots_gains_and_the_missions_belief_where_none_are_reported() -> None:
     from companion.config import velocity_ident_config
     from companion.core.velocity_ident import prior_from_gains
 
@@ -225,8 +225,10 @@ def test_the_velocity_prior_is_the_autopilots_gains_unless_the_mission_says_othe
     reported = velocity_ident_config(cfg, (1.8, 0.4, 0.2))
     assert reported.prior_lag_s == pytest.approx(2 / 3) and reported.prior_integral_1_s == pytest.approx(2 / 9)
     assert reported.min_evidence == round(reported.memory_s / reported.dt_s)  # it stands a whole memory
-    told = velocity_ident_config(load(CONFIGS / "sim1_group2.toml", ["vehicle.velocity_lag_s=0.3"]), (1.8, 0.4, 0.2))
-    assert told.prior_lag_s == 0.3 and told.prior_integral_1_s == 0.0  # the mission's word wins
+    told_cfg = load(CONFIGS / "sim1_group2.toml", ["vehicle.velocity_lag_s=0.3"])
+    told = velocity_ident_config(told_cfg, (1.8, 0.4, 0.2))
+    assert told == reported  # the loop's own gains win over the mission's belief about it ...
+    assert velocity_ident_config(told_cfg).prior_lag_s == 0.3  # ... which seeds the bank where none are reported
     assert velocity_ident_config(cfg) == velocity_ident_config(cfg, None)  # nothing reported: the default
     # The attitude gain MC_ROLL_P: a tilt lag of 1 / MC_ROLL_P, led as tau_t / (1 + D); none reported, none led
     assert velocity_ident_config(cfg, (1.8, 0.4, 0.2), 10.0).attitude_lag_s == pytest.approx(0.1 / 1.2)

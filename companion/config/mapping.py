@@ -50,8 +50,13 @@ def velocity_ident_config(
 
     ``gains``: the autopilot's own velocity PID (``MPC_XY_VEL_P_ACC``, ``_I_ACC``, ``_D_ACC``, read
     at preflight; None: not reported) give the prior's lag and integral
-    (:func:`companion.core.velocity_ident.prior_from_gains`) unless ``[vehicle] velocity_lag_s``
-    says otherwise: what the mission states wins over what the autopilot reports.
+    (:func:`companion.core.velocity_ident.prior_from_gains`), also where ``[vehicle]
+    velocity_lag_s`` names one: the mission's is a belief about the loop, the gains are the loop
+    (the px4 plant in SITL, the companion told half or one and a half times a lag: with the
+    mission's word winning, a first-order lead until the bank believed an integral, and 7 of 12
+    cells spread 0.051-0.130 s; kinematic, told the same: spreads up to 0.37 s and a miss,
+    with the gains winning <= 0.018 s and all arrive). ``[vehicle] velocity_lag_s`` seeds the
+    bank where the autopilot reports nothing (not a PX4, or a fake flying a first-order loop).
     ``roll_p_1_s``: its attitude loop's ``MC_ROLL_P`` (None: not reported, no attitude lag led),
     the attitude's lag the setpoint leads (:func:`companion.core.velocity_ident.attitude_lag_from_gains`).
     """
@@ -59,7 +64,7 @@ def velocity_ident_config(
     if roll_p_1_s is not None:
         tilt = attitude_lag_from_gains(roll_p_1_s, gains[2] if gains is not None else 0.0)
         return replace(velocity_ident_config(cfg, gains), attitude_lag_s=tilt)
-    if gains is not None and cfg.vehicle.velocity_lag_s is None:
+    if gains is not None:
         # What the autopilot reports stands until the bank holds a whole memory of its own: the
         # early fits wander (0.68-0.84 s in the first second for PX4's 0.67), and each change of
         # the belief moves the law's prediction (kinematic, the px4 plant, told nothing: with

@@ -92,7 +92,10 @@ class Vehicle:
         None, "the team's *belief* (optional): the prior of the course identification; unset: 0.3 s", low=0.0
     )
     velocity_lag_s: float | None = doc(
-        None, "belief: the velocity loop's lag (the setpoint's lead starts from it)", low=0.0
+        None,
+        "belief: the velocity loop's lag (the setpoint's lead starts from it), where the autopilot reports"
+        " no velocity gains (MPC_XY_VEL_*_ACC)",
+        low=0.0,
     )
     dead_time_s: float | None = doc(None, "belief: the course response's dead time", low=0.0)
 
@@ -138,7 +141,9 @@ class Plant:
     jerk_max_m_s3: float = doc(
         0.0, "`px4`: a jerk limit on the acceleration demand (0: none, as PX4 on offboard setpoints)", low=0.0
     )
-    tilt_lag_s: float = doc(0.1, "`px4`: the attitude's response (the fake reports MC_ROLL_P = 1 / tilt_lag_s)", low=0.0)
+    tilt_lag_s: float = doc(
+        0.1, "`px4`: the attitude's response (the fake reports MC_ROLL_P = 1 / tilt_lag_s)", low=0.0
+    )
     yaw_rate_max_rad_s: float = doc(3.490659, "MC_YAWRATE_MAX (200 deg/s)", low=0.0, strict=True)
     wind_east_m_s: float = doc(0.0, "steady wind, east")
     wind_north_m_s: float = doc(0.0, "steady wind, north")
