@@ -7,6 +7,7 @@ loopback), so the test can pull the faults' levers while they fly.
 from __future__ import annotations
 
 import asyncio
+import csv
 import time
 from pathlib import Path
 
@@ -213,9 +214,11 @@ def test_a_lost_peer_leaves_the_consensus_and_the_other_still_arrives(tmp_path: 
 
 def test_the_velocity_loop_prior_is_the_autopilots_own_gains(tmp_path: Path) -> None:
     """A fake flying PX4's velocity PID reports MPC_XY_VEL_*_ACC; the companion reads them at
-    preflight, starts its velocity-loop identification from them and arrives. (A first-order
-    fake reports none: the default prior, as every other test here flies.)"""
-    node, fake, rc = asyncio.run(fly_one(tmp_path, 39, extra='[plant]\nmodel = "px4"\n'))
+    preflight, starts its velocity-loop identification from them and arrives; a velocity lag
+    the mission believes is set aside for them, and said so. (A first-order fake reports none:
+    the default prior, as every other test here flies.)"""
+    extra = '[plant]\nmodel = "px4"\n[vehicle]\nvelocity_lag_s = 0.3\n'
+    node, fake, rc = asyncio.run(fly_one(tmp_path, 39, extra=extra))
     assert fake.params["MPC_XY_VEL_P_ACC"].value == pytest.approx(1.8)
     assert node.velocity_gains == (pytest.approx(1.8), pytest.approx(0.4), pytest.approx(0.2))
     log = events(tmp_path / "uav1.csv")
@@ -224,4 +227,9 @@ def test_the_velocity_loop_prior_is_the_autopilots_own_gains(tmp_path: Path) -> 
     assert fake.params["MC_ROLL_P"].value == pytest.approx(10.0) and node.roll_p_1_s == pytest.approx(10.0)
     lead = "attitude loop: the autopilot's MC_ROLL_P 10: the setpoint leads a 0.083 s lag"
     assert any(e.startswith(lead) for e in log), log[:14]
+    aside = "velocity loop: [vehicle] velocity_lag_s = 0.3 s set aside for the autopilot's own gains"
+    assert any(e.startswith(aside) for e in log), log[:14]
+    rows = csv.DictReader((tmp_path / "uav1.csv").open())
+    lags = [float(row["velocity_lag_s"]) for row in rows if row["velocity_lag_s"]]
+    assert lags and lags[0] == pytest.approx(2 / 3, abs=1e-3) and min(lags) > 0.5, lags[:5]  # the PID's, not 0.3
     assert rc == 0 and node.result.startswith("arrived"), node.result
