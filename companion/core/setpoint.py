@@ -18,6 +18,18 @@ integral already supplies in a sustained turn. In the body frame of the nose (EN
 With no integral (tau_i infinite: a first-order loop) a_slow is 0 and this is the plain lead
 ``left = tau omega_nose v``, which keeps a first-order loop's velocity on the nose at speed v.
 
+Led that way, PX4's PID got the turn's acceleration twice, from the lead and from its integral:
++10-15 % of speed after a few seconds of turning and a course that crept on for seconds after
+the turn (a slow mode at 1 / tau_i), a response no lag fits; its UAVs missed the 1 cm disc and
+looped (sim1_group4: 1 of 5 arrived). omega_nose is the nose's *measured* yaw rate (the gyro;
+the law's model of it where there is none), not the command: led by the command, the course
+would run ahead of the nose in every change of turn and then fall back, a response no single
+lag fits (measured: lags of 0.0-0.17 s identified for a 0.2 s yaw loop, 0.12 s arrival
+spreads). Led by the law's *model* of the nose, the lead follows the identified lag, which the
+lead itself shortens: a fixed point below the true yaw lag (0.23 s identified for a 0.35 s yaw
+loop in SITL). With ``lead_s`` = 0 it is the plain command; a wrong ``lead_s`` leaves a residual
+lag, which the identification measures and the law compensates.
+
 *The attitude's lag.* A multicopter makes its acceleration by tilting, and the tilt follows the
 velocity loop's demand through the attitude loop, about 1 / ``MC_ROLL_P`` s
 (``src/modules/mc_att_control/mc_att_control_params.yaml``: the angle's P gain, desired rate
@@ -34,17 +46,6 @@ decaying over 1.5 s (0.006 rad with no tilt lag). A fast UAV that had just level
 target had its course turn away from it while the law turned the nose in: in SITL a 3 m/s UAV
 held a constant 0.07 rad bearing to its target from 2.6 m to 0.6 m, missed the 1 cm disc by
 3 cm and looped.
-Led that way, PX4's PID got the turn's acceleration twice, from the lead and from its integral:
-+10-15 % of speed after a few seconds of turning and a course that crept on for seconds after
-the turn (a slow mode at 1 / tau_i), a response no lag fits; its UAVs missed the 1 cm disc and
-looped (sim1_group4: 1 of 5 arrived). omega_nose is the nose's *measured* yaw rate (the gyro;
-the law's model of it where there is none), not the command: led by the command, the course
-would run ahead of the nose in every change of turn and then fall back, a response no single
-lag fits (measured: lags of 0.0-0.17 s identified for a 0.2 s yaw loop, 0.12 s arrival
-spreads). Led by the law's *model* of the nose, the lead follows the identified lag, which the
-lead itself shortens: a fixed point below the true yaw lag (0.23 s identified for a 0.35 s yaw
-loop in SITL). With ``lead_s`` = 0 it is the plain command; a wrong ``lead_s`` leaves a residual
-lag, which the identification measures and the law compensates.
 
 *The speed is measured, not assumed.* The law is a Dubins car: its times are lengths over the
 mission's speed v. A multicopter told "forward v" does not fly v: PX4's velocity PID carries
