@@ -4,7 +4,7 @@ alike; the plant (what the simulators fly) never enters here, only the belief.""
 
 from __future__ import annotations
 
-from dataclasses import fields, replace
+from dataclasses import fields
 
 from companion.config.schema import MissionConfig
 from companion.core.cbf import CbfConfig
@@ -61,9 +61,8 @@ def velocity_ident_config(
     the attitude's lag the setpoint leads (:func:`companion.core.velocity_ident.attitude_lag_from_gains`).
     """
     dt = cfg.control_period_s
-    if roll_p_1_s is not None:
-        tilt = attitude_lag_from_gains(roll_p_1_s, gains[2] if gains is not None else 0.0)
-        return replace(velocity_ident_config(cfg, gains), attitude_lag_s=tilt)
+    d = gains[2] if gains is not None else 0.0
+    tilt = 0.0 if roll_p_1_s is None else attitude_lag_from_gains(roll_p_1_s, d)
     if gains is not None:
         # What the autopilot reports stands until the bank holds a whole memory of its own: the
         # early fits wander (0.68-0.84 s in the first second for PX4's 0.67), and each change of
@@ -71,8 +70,10 @@ def velocity_ident_config(
         # the 8 periods of a guessed prior Sim-1 groups 1-2 lost 2-3 UAVs; with this all arrive).
         lag, rate = prior_from_gains(*gains)
         memory = round(VelocityIdentConfig.memory_s / dt)
-        return VelocityIdentConfig(dt_s=dt, prior_lag_s=lag, prior_integral_1_s=rate, min_evidence=memory)
-    return VelocityIdentConfig(dt_s=dt, prior_lag_s=cfg.vehicle.velocity_prior_s())
+        return VelocityIdentConfig(
+            dt_s=dt, prior_lag_s=lag, prior_integral_1_s=rate, min_evidence=memory, attitude_lag_s=tilt
+        )
+    return VelocityIdentConfig(dt_s=dt, prior_lag_s=cfg.vehicle.velocity_prior_s(), attitude_lag_s=tilt)
 
 
 def ident_config(cfg: MissionConfig) -> IdentConfig:
