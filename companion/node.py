@@ -174,6 +174,7 @@ class Node:
         self.ccfg = cbf_config(cfg) if cfg.avoidance.enabled else None
         self.avoiding_since: float | None = None  # epoch the filter took over the yaw rate (None: not now)
         self.avoid_ticks = 0  # ticks on which the filter changed the law's rate
+        self.drop_back = cbf.DropBack.none(1)  # the filter's drop-back state (cbf.drop_back)
         self.avoid_infeasible = 0  # ... and on which no rate met every constraint
         self.velocity_gains: tuple[float, float, float] | None = None  # the autopilot's MPC_XY_VEL_*_ACC (preflight)
         self.roll_p_1_s: float | None = None  # ... and its MC_ROLL_P: the attitude's lag the setpoint leads
@@ -607,7 +608,13 @@ class Node:
             omega, value, lstate, counts = step(obs, nmax, lstate, lcfg)
             if self.ccfg is not None:
                 omega = self._avoid(
-                    float(omega), x_now, y_now, course, now_epoch_s, float(lstate.deadline_s) - now_epoch_s
+                    float(omega),
+                    x_now,
+                    y_now,
+                    course,
+                    now_epoch_s,
+                    float(lstate.deadline_s) - now_epoch_s,
+                    period if elapsed_s is None else elapsed_s,
                 )
                 lstate = replace(lstate, omega_cmd=omega)  # the law's model follows what was sent
             omega_prev = float(omega)
@@ -690,7 +697,14 @@ class Node:
             next_tick_mono_s = await _next_tick(next_tick_mono_s, period)
 
     def _avoid(
-        self, omega: float, x_m: float, y_m: float, course_rad: float, now_s: float, to_deadline_s: float
+        self,
+        omega: float,
+        x_m: float,
+        y_m: float,
+        course_rad: float,
+        now_s: float,
+        to_deadline_s: float,
+        period_s: float = 0.02,
     ) -> float:
         """The law's rate through the barrier filter (companion.core.cbf, the simulator's function),
         against every member's said position carried to now along its said velocity.
@@ -702,6 +716,7 @@ class Node:
         arrived member is never forgotten: it holds or has landed there, whether its companion
         still speaks or has ended (a late UAV's second lap flew over a landed one 3 s after its
         companion went quiet). The look-ahead ends at the team's deadline (``cbf.horizon``).
+        ``period_s``: the time since the last tick (the drop-back waits out a persistent block).
         """
         u = self.uav
         rows = []
@@ -714,11 +729,12 @@ class Node:
             vx, vy = (t.vx_m_s, t.vy_m_s) if flying else (0.0, 0.0)
             rows.append((uid, t.x_m + vx * k, t.y_m + vy * k, vx, vy, flying, 0.0 if t.state == "arrived" else age))
         if not rows:
+            self.drop_back = cbf.DropBack.none(1)
             return omega
         cols = list(zip(*rows, strict=True))  # one (1, K) row per neighbour quantity
         ox, oy, ovx, ovy, ages = (np.asarray(c, float)[None, :] for c in (*cols[1:5], cols[6]))
         coop = np.asarray(cols[5], bool)[None, :]
-        w, active, infeasible = cbf.filter_rate(
+        w, active, infeasible, drop = cbf.filter_rate(
             np.array([omega]),
             np.array([x_m]),
             np.array([y_m]),
@@ -735,9 +751,18 @@ class Node:
             self.o.cfg.avoidance.disk_radius_m,
             self.ccfg,
             cbf.horizon(np.array([to_deadline_s]), self.ccfg),
+            self.drop_back,
+            np.asarray(cols[0], int)[None, :],
+            period_s,
         )
         d = np.hypot(ox - x_m, oy - y_m)[0]
         nearest = int(np.argmin(d))
+        if drop.sign[0] != 0.0 and drop.partner[0] != self.drop_back.partner[0]:
+            self.event(
+                f"avoidance: dropping back behind UAV {int(drop.partner[0])},"
+                f" turning {'left' if drop.sign[0] > 0 else 'right'} at full rate (abreast, held off its turn)"
+            )
+        self.drop_back = drop
         if bool(active[0]):
             self.avoid_ticks += 1
             self.avoid_infeasible += int(bool(infeasible[0]))

@@ -151,6 +151,7 @@ def run(
     fwd, left = v_cmd.copy(), np.zeros(n)
     slow = (np.zeros(n), np.zeros(n))  # the turn's acceleration the velocity loop's integral supplies (setpoint)
     w_nose_prev = None  # the nose's rate a tick ago (its change: the attitude's lead)
+    drop = cbf.DropBack.none(n)  # the avoidance filter's drop-back state
     trim = np.zeros(n)  # the forward-speed trim (setpoint.speed_trim): the companion holds the speed it plans on
     lcfg = law_config(cfg)
     icfg = ident_config(cfg)
@@ -235,8 +236,21 @@ def run(
                 omega = np.where(trig, wbar, omega)
             elif av.enabled:
                 horizon = cbf.horizon(new_state.deadline_s - now, ccfg)
-                omega = _safe_rate(
-                    omega, xm, ym, thm, plant, v_cmd, wbar, active, av.disk_radius_m, ccfg, cbf_reach, horizon
+                omega, drop = _safe_rate(
+                    omega,
+                    xm,
+                    ym,
+                    thm,
+                    plant,
+                    v_cmd,
+                    wbar,
+                    active,
+                    av.disk_radius_m,
+                    ccfg,
+                    cbf_reach,
+                    horizon,
+                    drop,
+                    hold_s,
                 )
             if av.enabled:  # the law's model of the vehicle follows the rate that was sent
                 new_state = replace(new_state, omega_cmd=omega)
@@ -645,14 +659,18 @@ def _safe_rate(
     ccfg: cbf.CbfConfig,
     reach_m: float,
     horizon_s: np.ndarray,
-) -> np.ndarray:
-    """The law's rates through the barrier filter, every UAV seeing the others within reach."""
+    drop: cbf.DropBack,
+    period_s: float,
+) -> tuple[np.ndarray, cbf.DropBack]:
+    """The law's rates through the barrier filter, every UAV seeing the others within reach.
+    ``drop``: the filter's drop-back state, returned for the next tick (none where not flying);
+    ``period_s`` the time since the last tick."""
     i, j, _ = close_pairs(xm, ym, reach_m)
     if i.size == 0:
-        return omega
+        return omega, cbf.DropBack.none(len(xm))
     idx, valid = cbf.slots(len(xm), i, j)
     vx, vy = plant.v1, plant.v2
-    safe, _, _ = cbf.filter_rate(
+    safe, _, _, new = cbf.filter_rate(
         omega,
         xm,
         ym,
@@ -669,8 +687,14 @@ def _safe_rate(
         disk_m,
         ccfg,
         horizon_s,
+        drop,
+        idx,
+        period_s,
     )
-    return np.where(active, safe, omega)
+    flying = cbf.DropBack(
+        np.where(active, new.sign, 0.0), np.where(active, new.partner, -1), np.where(active, new.held_s, 0.0)
+    )
+    return np.where(active, safe, omega), flying
 
 
 def failure_cause(reasons: list[str], spread_s: float | None, tolerance_s: float, ids: list[int]) -> str:

@@ -14,10 +14,12 @@ from companion.core.metrics import close_pairs
 R_C = 0.5  # disk radius: two UAVs are apart while more than 2 R_C = 1 m apart
 
 
-def fly(start, goal, v, wbar, t_s=25.0, dt=0.01, known=None, cfg: cbf.CbfConfig | None = None):
+def fly(start, goal, v, wbar, t_s=25.0, dt=0.01, known=None, cfg: cbf.CbfConfig | None = None, lag_s=0.0, memory=True):
     """Unicycles steering to their goals through the filter; ``known(k, x, y, vx, vy)`` may
-    replace what each sees of the others (x, y, vx, vy, age arrays, (N, N)). Returns the minimum
-    separation, the final positions and how far each got past its goal's x (for passing checks)."""
+    replace what each sees of the others (x, y, vx, vy, age arrays, (N, N)). ``lag_s``: the yaw
+    rate follows the command through a first-order lag (0: at once); ``memory``: the filter's
+    drop-back state is kept from tick to tick (False: none given). Returns the minimum
+    separation, which arrived and the final positions."""
     cfg = cfg or cbf.CbfConfig()
     start = np.asarray(start, float)
     x, y, th = start[:, 0].copy(), start[:, 1].copy(), start[:, 2].copy()
@@ -28,19 +30,22 @@ def fly(start, goal, v, wbar, t_s=25.0, dt=0.01, known=None, cfg: cbf.CbfConfig 
     idx, valid = cbf.slots(n, iu, ju)
     min_sep = math.inf
     done = np.zeros(n, bool)
+    rate, drop = np.zeros(n), cbf.DropBack.none(n) if memory else None
     for k in range(int(t_s / dt)):
         aim = np.arctan2(goal[:, 1] - y, goal[:, 0] - x)
         err = (aim - th + math.pi) % (2 * math.pi) - math.pi
         nominal = np.clip(3.0 * err, -wbar, wbar)
-        vx, vy = v * np.cos(th), v * np.sin(th)
+        vx, vy = np.where(done, 0.0, v * np.cos(th)), np.where(done, 0.0, v * np.sin(th))
         ox, oy, ovx, ovy, age = x[idx], y[idx], vx[idx], vy[idx], np.zeros(idx.shape)
         if known is not None:
             ox, oy, ovx, ovy, age = known(k, x, y, vx, vy, idx)
-        omega, _, _ = cbf.filter_rate(
-            nominal, x, y, th, v, wbar, ox, oy, ovx, ovy, valid & ~done[idx], ~done[idx], age, R_C, cfg
+        omega, _, _, new = cbf.filter_rate(  # an arrived UAV hovers at its target: an obstacle
+            nominal, x, y, th, v, wbar, ox, oy, ovx, ovy, valid, ~done[idx], age, R_C, cfg, None, drop, idx, dt
         )
+        drop = new if memory else None
         omega = np.where(done, 0.0, omega)
-        th = th + omega * dt
+        rate = omega if lag_s == 0.0 else rate + (omega - rate) * (1.0 - math.exp(-dt / lag_s))
+        th = th + rate * dt
         step = np.where(done, 0.0, v * dt)
         x, y = x + step * np.cos(th), y + step * np.sin(th)
         done |= np.hypot(goal[:, 0] - x, goal[:, 1] - y) < 0.1
@@ -112,6 +117,21 @@ def test_abreast_each_turning_towards_a_target_beyond_the_other_keeps_apart_and_
         assert done.all(), gap
 
 
+@pytest.mark.parametrize("lag_s", [0.1, 0.2, 0.3])
+def test_abreast_on_a_lagged_turn_the_give_way_drops_back_and_crosses_behind(lag_s: float) -> None:
+    """Through a response lag the stand-on UAV's push no longer moves the give-way one aside: the
+    pair flew on abreast (``sim3_crossing`` at 0.2 s: 17 s side by side, then out of the arena).
+    With the filter's drop-back state kept from tick to tick, the give-way turns away, falls in
+    behind and crosses the other's wake: both arrive and the pair never comes closer than 2 r_c."""
+    for gap in (1.2, 1.5):
+        sep, done, _ = fly([(0, gap / 2, 0), (0, -gap / 2, 0)], [(12, -3), (12, 3)], 1.0, 1.0, t_s=40, lag_s=lag_s)
+        assert done.all(), (lag_s, gap)
+        assert sep >= 2 * R_C, (lag_s, gap, sep)
+    # the scenario is the deadlock: without the memory, at 0.1 s the pair is held abreast past its targets
+    _, done, pos = fly([(0, 0.75, 0), (0, -0.75, 0)], [(12, -3), (12, 3)], 1.0, 1.0, t_s=40, lag_s=0.1, memory=False)
+    assert not done.any() and (pos[:, 0] > 14.0).all(), pos
+
+
 def test_abreast_the_one_with_the_other_on_its_right_gives_way() -> None:
     """Heading east side by side: the southern UAV has the northern one on its left and stands on."""
     px, py = np.array([[0.0], [0.0]]), np.array([[1.0], [-1.0]])  # from the southern, from the northern
@@ -146,7 +166,7 @@ def test_a_neighbour_known_only_by_a_stale_prediction_is_kept_clear_of() -> None
     nb = [np.array([[3.0]]), np.array([[0.5]]), np.array([[-1.0]]), np.array([[0.0]])]
 
     def swerve(age: float) -> float:
-        w, active, _ = cbf.filter_rate(
+        w, active, _, _ = cbf.filter_rate(
             np.array([0.0]), *args, np.array([1.5]), *nb, np.array([[True]]), np.array([[True]]),
             np.array([[age]]), R_C,
         )  # fmt: skip
@@ -218,9 +238,9 @@ def test_arrivals_at_the_deadline_are_no_conflict() -> None:
         np.array([[2.0]]), np.array([[1.9]]), np.array([[0.0]]), np.array([[-v]]),
         np.array([[True]]), np.array([[True]]), np.array([[0.0]]), R_C, cfg,
     )  # fmt: skip
-    _, active_whole, _ = cbf.filter_rate(*args)
+    _, active_whole, _, _ = cbf.filter_rate(*args)
     assert bool(active_whole[0])  # the straight lines meet near (2, 0) within 2 s: a conflict
-    _, active_cut, _ = cbf.filter_rate(*args, cbf.horizon(np.array([0.4]), cfg))
+    _, active_cut, _, _ = cbf.filter_rate(*args, cbf.horizon(np.array([0.4]), cfg))
     assert not bool(active_cut[0])
     # past the deadline (late: a second lap) the whole range is back
     assert cbf.horizon(np.array([-0.2]), cfg)[0] == cfg.range_s

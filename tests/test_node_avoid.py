@@ -41,3 +41,22 @@ def test_an_arrived_member_stays_an_obstacle_after_its_companion_ends(tmp_path: 
     # and a fresh withdrawn member is an obstacle too (its margin grows with its age)
     n.peers.traffic = {2: Traffic(1.5, 0.0, 0.0, 0.0, now - 0.1, 7, "withdrawn", "b")}
     assert abs(n._avoid(0.0, 0.0, 0.0, 0.0, now, 10.0)) > 0.1
+
+
+def test_abreast_and_held_off_its_turn_the_companion_drops_back_until_behind(tmp_path: Path) -> None:
+    """UAV 2 flies beside UAV 1, 1.2 m on its right, the same way and closing a little; UAV 1's law
+    asks to turn right, towards it, which the pair's barrier forbids. Held off so for
+    ``drop_back_after_s`` (0.2 s), UAV 1 drops back: it turns left at full rate (an event names
+    UAV 2), keeps turning on the next tick though its law now asks nothing, and flies its law
+    again once UAV 2 is ahead of it."""
+    n = node(tmp_path)
+    wbar = n.uav.max_yaw_rate_rad_s
+    now = time.time()
+    n.peers.traffic = {2: Traffic(0.0, -1.2, 1.0, 0.1, now, 7, "fly", "b")}
+    first = n._avoid(-0.5 * wbar, 0.0, 0.0, 0.0, now, 10.0, 0.1)
+    assert -0.5 * wbar < first < 0.5 * wbar  # held off its turn, not yet for long
+    assert n._avoid(-0.5 * wbar, 0.0, 0.0, 0.0, now, 10.0, 0.1) == wbar
+    assert any(e.startswith("avoidance: dropping back behind UAV 2, turning left") for e in n.events), n.events
+    assert n._avoid(0.0, 0.0, 0.0, 0.0, now, 10.0) == wbar  # the manoeuvre has a memory
+    n.peers.traffic = {2: Traffic(2.0, -1.2, 1.0, 0.0, now, 8, "fly", "b")}
+    assert n._avoid(0.0, 0.0, 0.0, 0.0, now, 10.0) == 0.0  # it is behind UAV 2: the law again

@@ -39,7 +39,12 @@ def cbf_config(cfg: MissionConfig) -> CbfConfig:
     """The avoidance filter's tuning from ``[avoidance]``: one place, sim and fly alike."""
     a = cfg.avoidance
     return CbfConfig(
-        gamma_per_s=a.gamma_per_s, margin_m=a.margin_m, range_s=a.range_s, min_lookahead_s=a.min_lookahead_s
+        gamma_per_s=a.gamma_per_s,
+        margin_m=a.margin_m,
+        range_s=a.range_s,
+        min_lookahead_s=a.min_lookahead_s,
+        drop_back_m=a.drop_back_m,
+        drop_back_after_s=a.drop_back_after_s,
     )
 
 

@@ -198,6 +198,13 @@ class Avoidance:
     min_lookahead_s: float = doc(
         0.5, "`cbf`: a turn's effect on the miss distance is weighed at least this far ahead", low=0.0
     )
+    drop_back_m: float = doc(
+        1.6,
+        "`cbf`: a give-way UAV abreast of another closer than this, held off its turn towards it,"
+        " turns away until it is behind the other, then crosses its wake (0: never)",
+        low=0.0,
+    )
+    drop_back_after_s: float = doc(0.2, "`cbf`: ... once held off its turn this long without a break", low=0.0)
 
 
 @dataclass(frozen=True)

@@ -42,6 +42,22 @@ Right of way, deterministic, so that symmetric encounters do not deadlock:
 - a neighbour that does not take part (arrived, hovering, stopped, withdrawn, or known only by a
   stale prediction) takes no share: we take it all, with the margin widened by its age.
 
+Dropping back (:func:`drop_back`), the one manoeuvre with a memory. Through a response lag of
+0.2 s the stand-on UAV's push no longer moves the give-way one aside: a pair abreast about 1 m
+apart, each wanting to turn towards a target beyond the other, flew side by side for 17 s until
+one left the arena (measured, ``sim3_crossing``). A barrier only says what not to do now, and a
+give-way UAV that turned away only on the ticks its turn was forbidden alternated tick by tick,
+which through the lag is flying straight on. So a give-way UAV abreast within ``drop_back_m``
+whose law's turn towards the other that pair's constraint has forbidden for
+``drop_back_after_s`` turns away at full rate, and keeps turning away while any neighbour
+within ``drop_back_m`` is not yet ahead of it along its own heading (has it in its stern
+sector); then it flies the law again and crosses the other's wake, or, still beside it, starts
+again. The wait keeps the passing blocks of a crossing from starting it (at once, the six-UAV
+crossing mission took 1.57 x its lower bound; 1.05 after 0.2 s). Kept only until the UAV that
+started it was behind or out of reach, over 12 crossing missions 8 arrived whole instead of
+11. It is a nominal rate, not a command: the constraints still bind it. The caller keeps the
+state (:class:`DropBack`); a caller that keeps none gets the filter without it.
+
 The horizon tau ends at the team's deadline (:func:`horizon`): the team stops there, and flown on
 straight past their targets, two arriving UAVs look like a collision that will never happen.
 
@@ -58,6 +74,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -78,6 +95,8 @@ class CbfConfig:
     stale_growth_m_s: float = 1.0  # and the margin grows by (age - stale_after_s) x this
     range_s: float = 2.0  # tau: the horizon of the miss distance (pairs that could meet within it)
     min_lookahead_s: float = 0.5  # the turn's effect on the miss distance is weighed at least this far ahead
+    drop_back_m: float = 1.6  # a give-way UAV abreast closer than this, held off its turn, drops back (0: never)
+    drop_back_after_s: float = 0.2  # ... once held off this long without a break
 
 
 def _encounter(
@@ -213,6 +232,72 @@ def horizon(time_to_deadline_s: np.ndarray, cfg: CbfConfig) -> np.ndarray:
     return np.where(t > 0.0, np.minimum(t, cfg.range_s), cfg.range_s)
 
 
+class Filtered(NamedTuple):
+    """What :func:`filter_rate` returns, each (N,)."""
+
+    omega: np.ndarray  # the safe yaw rate [rad/s]
+    active: np.ndarray  # the filter changed the law's rate
+    infeasible: np.ndarray  # no rate met every constraint: full rate, the least violating way
+    drop_back: DropBack  # the drop-back's state, for the next tick
+
+
+@dataclass(frozen=True)
+class DropBack:
+    """The drop-back's state (:func:`drop_back`), one entry per UAV, kept by the filter's caller."""
+
+    sign: np.ndarray  # the turn away: +1 left, -1 right, 0 not dropping back
+    partner: np.ndarray  # the caller's id of the UAV whose block started it (-1: none); for reports
+    held_s: np.ndarray  # how long the law's turn has been held off so, without a break [s]
+
+    @staticmethod
+    def none(n: int) -> DropBack:
+        return DropBack(np.zeros(n), np.full(n, -1, int), np.zeros(n))
+
+
+def drop_back(
+    state: DropBack,
+    ids: np.ndarray,
+    omega_nom: np.ndarray,
+    a: np.ndarray,
+    b: np.ndarray,
+    px: np.ndarray,
+    py: np.ndarray,
+    heading_i: np.ndarray,
+    heading_j: np.ndarray,
+    cooperative: np.ndarray,
+    wbar_rad_s: np.ndarray,
+    cfg: CbfConfig,
+    period_s: float,
+) -> tuple[np.ndarray, DropBack]:
+    """The drop-back manoeuvre (module docstring): ``(nominal rate, new state)``.
+
+    ``state``: as this function last returned it; ``ids`` (N, K): the caller's id of the UAV in
+    each neighbour slot (named in the state); ``a, b`` (N, K) the pair constraints of
+    :func:`constraints`; ``period_s`` the time since the last call; the rest as in
+    :func:`shares`. A UAV starts where a give-way abreast neighbour within ``cfg.drop_back_m``
+    has forbidden the law's turn towards it (``a omega_nom < b``) for ``cfg.drop_back_after_s``
+    without a break (the nearest such one names the direction, away from it), and keeps turning while any
+    cooperative neighbour within ``cfg.drop_back_m`` does not yet have it in its stern sector
+    (``<p_j - p_i, h_j> / |p| <= cos 67.5 deg``). Where it has a sign, the nominal is the full
+    rate that way.
+    """
+    _, _, abreast, j_left = _encounter(px, py, heading_i, heading_j)
+    dist = np.hypot(px, py)
+    close = cooperative & (dist < cfg.drop_back_m)
+    toward = np.where(j_left, 1.0, -1.0)  # the turn towards j
+    nom = np.asarray(omega_nom, float)
+    blocked = close & abreast & ~j_left & (toward * nom[:, None] > 0.0) & (a * nom[:, None] < b)
+    first = np.argmin(np.where(blocked, dist, np.inf), axis=1)[:, None]
+    along_j = (px * np.cos(heading_j) + py * np.sin(heading_j)) / (dist + 1e-12)
+    keep = (state.sign != 0.0) & (close & (along_j <= OVERTAKE_COS)).any(axis=1)
+    held = np.where(~keep & blocked.any(axis=1), state.held_s + period_s, 0.0)
+    starts = held >= cfg.drop_back_after_s - 1e-9
+    held = np.where(starts, 0.0, held)
+    sign = np.where(keep, state.sign, np.where(starts, -np.take_along_axis(toward, first, axis=1)[:, 0], 0.0))
+    partner = np.where(keep, state.partner, np.where(starts, np.take_along_axis(ids, first, axis=1)[:, 0], -1))
+    return np.where(sign != 0.0, sign * np.asarray(wbar_rad_s, float), nom), DropBack(sign, partner, held)
+
+
 def filter_rate(
     omega_nom: np.ndarray,
     x_m: np.ndarray,
@@ -230,11 +315,17 @@ def filter_rate(
     disk_radius_m: float,
     cfg: CbfConfig = CbfConfig(),
     horizon_s: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    drop_back_state: DropBack | None = None,
+    ids: np.ndarray | None = None,
+    period_s: float = 0.02,
+) -> Filtered:
     """The law's yaw rate, made safe. All neighbour arrays (N, K): positions and ENU velocities
     predicted to now, ``valid`` slots, ``cooperative`` (runs this filter now), ``age_s`` of the
-    prediction; ``horizon_s`` (N,) from :func:`horizon` (None: ``cfg.range_s``). Returns
-    ``(omega, active, infeasible)``: ``active`` where the filter changed it.
+    prediction; ``horizon_s`` (N,) from :func:`horizon` (None: ``cfg.range_s``);
+    ``drop_back_state``: the state :func:`drop_back` returned last tick (None: no drop-back) and
+    ``ids`` (N, K) the caller's id of the UAV in each slot (None: the slot's index), ``period_s``
+    the time since the last call.
+    Three stages: the pair constraints, the drop-back's nominal, the QP.
     """
     omega_nom = np.asarray(omega_nom, float)
     th_i = np.asarray(theta_rad, float)[:, None]
@@ -248,9 +339,15 @@ def filter_rate(
     a, b, _ = constraints(
         x_m, y_m, theta_rad, speed_m_s, ox_m, oy_m, ovx_m_s, ovy_m_s, safety, share, valid, cfg, horizon_s
     )
+    law = omega_nom
+    state = DropBack.none(len(omega_nom))
+    if drop_back_state is not None and cfg.drop_back_m > 0.0:
+        ids = np.broadcast_to(np.arange(a.shape[1]), a.shape) if ids is None else np.asarray(ids)
+        omega_nom, state = drop_back(
+            drop_back_state, ids, omega_nom, a, b, px, py, th_i, heading_j, coop & valid, wbar_rad_s, cfg, period_s
+        )
     omega, infeasible = solve(omega_nom, a, b, wbar_rad_s)
-    active = np.abs(omega - omega_nom) > 1e-9
-    return omega, active, infeasible
+    return Filtered(omega, np.abs(omega - law) > 1e-9, infeasible, state)
 
 
 def slots(n: int, i: np.ndarray, j: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
