@@ -602,6 +602,7 @@ class Node:
                 obs.deadline_coast_s = float(ident.deadline_coast_s(istate, icfg)[0])
             obs.fresh = fresh
             obs.period_s = elapsed_s  # the loop as it runs (an overloaded computer ticks late)
+            held_s = period if elapsed_s is None else elapsed_s  # the last command was held this long
             while self.peers.events:  # peer joins, leaves, withdrawals: into the log
                 self.event(self.peers.events.pop(0)[1])
             nmax = self.peers.neighbour_max(now_epoch_s)
@@ -614,7 +615,7 @@ class Node:
                     course,
                     now_epoch_s,
                     float(lstate.deadline_s) - now_epoch_s,
-                    period if elapsed_s is None else elapsed_s,
+                    held_s,
                 )
                 lstate = replace(lstate, omega_cmd=omega)  # the law's model follows what was sent
             omega_prev = float(omega)
@@ -628,7 +629,6 @@ class Node:
             down = self._down(pose)
             gyro = self.ap.yaw_rate_enu_rad_s()  # the nose's measured rate; else the law's model of it
             w_nose = float(lstate.omega_act) if gyro is None else gyro
-            held_s = period if elapsed_s is None else elapsed_s
             w_dot = 0.0 if w_nose_prev is None or held_s <= 0.0 else (w_nose - w_nose_prev) / held_s
             w_nose_prev = w_nose
             speed_now = math.hypot(pose.vx_m_s, pose.vy_m_s)  # the speed it flies, held at the one it plans on

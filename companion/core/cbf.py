@@ -262,8 +262,9 @@ def drop_back(
     b: np.ndarray,
     px: np.ndarray,
     py: np.ndarray,
-    heading_i: np.ndarray,
     heading_j: np.ndarray,
+    abreast: np.ndarray,
+    j_left: np.ndarray,
     cooperative: np.ndarray,
     wbar_rad_s: np.ndarray,
     cfg: CbfConfig,
@@ -273,15 +274,15 @@ def drop_back(
 
     ``state``: as this function last returned it; ``ids`` (N, K): the caller's id of the UAV in
     each neighbour slot (named in the state); ``a, b`` (N, K) the pair constraints of
-    :func:`constraints`; ``period_s`` the time since the last call; the rest as in
-    :func:`shares`. A UAV starts where a give-way abreast neighbour within ``cfg.drop_back_m``
-    has forbidden the law's turn towards it (``a omega_nom < b``) for ``cfg.drop_back_after_s``
-    without a break (the nearest such one names the direction, away from it), and keeps turning while any
-    cooperative neighbour within ``cfg.drop_back_m`` does not yet have it in its stern sector
+    :func:`constraints`; ``abreast, j_left`` (N, K) from :func:`_encounter`; ``period_s`` the
+    time since the last call; the rest as in :func:`shares`. A UAV starts where a give-way
+    abreast neighbour within ``cfg.drop_back_m`` has forbidden the law's turn towards it
+    (``a omega_nom < b``) for ``cfg.drop_back_after_s`` without a break (the nearest such one
+    names the direction, away from it), and keeps turning while any cooperative neighbour within
+    ``cfg.drop_back_m`` does not yet have it in its stern sector
     (``<p_j - p_i, h_j> / |p| <= cos 67.5 deg``). Where it has a sign, the nominal is the full
     rate that way.
     """
-    _, _, abreast, j_left = _encounter(px, py, heading_i, heading_j)
     dist = np.hypot(px, py)
     close = cooperative & (dist < cfg.drop_back_m)
     toward = np.where(j_left, 1.0, -1.0)  # the turn towards j
@@ -335,7 +336,8 @@ def filter_rate(
     px, py = ox_m - np.asarray(x_m)[:, None], oy_m - np.asarray(y_m)[:, None]
     share = shares(px, py, th_i, heading_j, coop)
     safety = 2.0 * disk_radius_m + cfg.margin_m + cfg.stale_growth_m_s * np.maximum(age_s - cfg.stale_after_s, 0.0)
-    safety = np.where(stands_on(px, py, th_i, heading_j, coop), 2.0 * disk_radius_m, safety)
+    _, _, abreast, j_left = _encounter(px, py, th_i, heading_j)
+    safety = np.where(coop & abreast & j_left, 2.0 * disk_radius_m, safety)  # stands_on
     a, b, _ = constraints(
         x_m, y_m, theta_rad, speed_m_s, ox_m, oy_m, ovx_m_s, ovy_m_s, safety, share, valid, cfg, horizon_s
     )
@@ -344,7 +346,20 @@ def filter_rate(
     if drop_back_state is not None and cfg.drop_back_m > 0.0:
         ids = np.broadcast_to(np.arange(a.shape[1]), a.shape) if ids is None else np.asarray(ids)
         omega_nom, state = drop_back(
-            drop_back_state, ids, omega_nom, a, b, px, py, th_i, heading_j, coop & valid, wbar_rad_s, cfg, period_s
+            drop_back_state,
+            ids,
+            omega_nom,
+            a,
+            b,
+            px,
+            py,
+            heading_j,
+            abreast,
+            j_left,
+            coop & valid,
+            wbar_rad_s,
+            cfg,
+            period_s,
         )
     omega, infeasible = solve(omega_nom, a, b, wbar_rad_s)
     return Filtered(omega, np.abs(omega - law) > 1e-9, infeasible, state)
