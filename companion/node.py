@@ -616,6 +616,7 @@ class Node:
                     now_epoch_s,
                     float(lstate.deadline_s) - now_epoch_s,
                     held_s,
+                    bool(lstate.absorbing),
                 )
                 lstate = replace(lstate, omega_cmd=omega)  # the law's model follows what was sent
             omega_prev = float(omega)
@@ -705,6 +706,7 @@ class Node:
         now_s: float,
         to_deadline_s: float,
         period_s: float = 0.02,
+        yielding: bool = False,
     ) -> float:
         """The law's rate through the barrier filter (companion.core.cbf, the simulator's function),
         against every member's said position carried to now along its said velocity.
@@ -716,7 +718,8 @@ class Node:
         arrived member is never forgotten: it holds or has landed there, whether its companion
         still speaks or has ended (a late UAV's second lap flew over a landed one 3 s after its
         companion went quiet). The look-ahead ends at the team's deadline (``cbf.horizon``).
-        ``period_s``: the time since the last tick (the drop-back waits out a persistent block).
+        ``period_s``: the time since the last tick (the drop-back waits out a persistent block);
+        ``yielding``: the law has this UAV losing time (it keeps the wider berth).
         """
         u = self.uav
         rows = []
@@ -754,6 +757,7 @@ class Node:
             self.drop_back,
             np.asarray(cols[0], int)[None, :],
             period_s,
+            np.array([yielding]),
         )
         d = np.hypot(ox - x_m, oy - y_m)[0]
         nearest = int(np.argmin(d))

@@ -251,6 +251,7 @@ def run(
                     horizon,
                     drop,
                     hold_s,
+                    np.broadcast_to(new_state.absorbing, (n,)),
                 )
             if av.enabled:  # the law's model of the vehicle follows the rate that was sent
                 new_state = replace(new_state, omega_cmd=omega)
@@ -661,10 +662,11 @@ def _safe_rate(
     horizon_s: np.ndarray,
     drop: cbf.DropBack,
     period_s: float,
+    yielding: np.ndarray,
 ) -> tuple[np.ndarray, cbf.DropBack]:
     """The law's rates through the barrier filter, every UAV seeing the others within reach.
     ``drop``: the filter's drop-back state, returned for the next tick (none where not flying);
-    ``period_s`` the time since the last tick."""
+    ``period_s`` the time since the last tick; ``yielding``: the UAVs the law has losing time."""
     i, j, _ = close_pairs(xm, ym, reach_m)
     if i.size == 0:
         return omega, cbf.DropBack.none(len(xm))
@@ -690,6 +692,7 @@ def _safe_rate(
         drop,
         idx,
         period_s,
+        yielding,
     )
     flying = cbf.DropBack(
         np.where(active, new.sign, 0.0), np.where(active, new.partner, -1), np.where(active, new.held_s, 0.0)

@@ -14,12 +14,26 @@ from companion.core.metrics import close_pairs
 R_C = 0.5  # disk radius: two UAVs are apart while more than 2 R_C = 1 m apart
 
 
-def fly(start, goal, v, wbar, t_s=25.0, dt=0.01, known=None, cfg: cbf.CbfConfig | None = None, lag_s=0.0, memory=True):
+def fly(
+    start,
+    goal,
+    v,
+    wbar,
+    t_s=25.0,
+    dt=0.01,
+    known=None,
+    cfg: cbf.CbfConfig | None = None,
+    lag_s=0.0,
+    memory=True,
+    yielding=None,
+    track=None,
+):
     """Unicycles steering to their goals through the filter; ``known(k, x, y, vx, vy)`` may
     replace what each sees of the others (x, y, vx, vy, age arrays, (N, N)). ``lag_s``: the yaw
     rate follows the command through a first-order lag (0: at once); ``memory``: the filter's
-    drop-back state is kept from tick to tick (False: none given). Returns the minimum
-    separation, which arrived and the final positions."""
+    drop-back state is kept from tick to tick (False: none given); ``yielding`` (N,): those with
+    time to lose (the filter's argument); ``track``: a list each step's positions (N, 2) are
+    appended to. Returns the minimum separation, which arrived and the final positions."""
     cfg = cfg or cbf.CbfConfig()
     start = np.asarray(start, float)
     x, y, th = start[:, 0].copy(), start[:, 1].copy(), start[:, 2].copy()
@@ -39,8 +53,9 @@ def fly(start, goal, v, wbar, t_s=25.0, dt=0.01, known=None, cfg: cbf.CbfConfig 
         ox, oy, ovx, ovy, age = x[idx], y[idx], vx[idx], vy[idx], np.zeros(idx.shape)
         if known is not None:
             ox, oy, ovx, ovy, age = known(k, x, y, vx, vy, idx)
+        yields = None if yielding is None else np.asarray(yielding, bool) & ~done
         omega, _, _, new = cbf.filter_rate(  # an arrived UAV hovers at its target: an obstacle
-            nominal, x, y, th, v, wbar, ox, oy, ovx, ovy, valid, ~done[idx], age, R_C, cfg, None, drop, idx, dt
+            nominal, x, y, th, v, wbar, ox, oy, ovx, ovy, valid, ~done[idx], age, R_C, cfg, None, drop, idx, dt, yields
         )
         drop = new if memory else None
         omega = np.where(done, 0.0, omega)
@@ -51,6 +66,8 @@ def fly(start, goal, v, wbar, t_s=25.0, dt=0.01, known=None, cfg: cbf.CbfConfig 
         done |= np.hypot(goal[:, 0] - x, goal[:, 1] - y) < 0.1
         d = np.hypot(x[iu] - x[ju], y[iu] - y[ju])
         min_sep = min(min_sep, float(d.min()))
+        if track is not None:
+            track.append(np.stack([x, y], axis=1))
         if done.all():
             break
     return min_sep, done, np.stack([x, y], axis=1)
@@ -73,6 +90,43 @@ def test_symmetric_four_way_crossing_does_not_deadlock() -> None:
     goals = [(6, 0), (0, 6), (-6, 0), (0, -6)]
     sep, done, _ = fly(starts, goals, 1.0, 1.5, t_s=40.0)
     assert done.all() and sep >= 2 * R_C - 0.05, sep
+
+
+@pytest.mark.parametrize("lag_s", [0.2, 0.3])
+def test_four_way_off_centre_on_a_lagged_turn_the_squeezed_turn_right_a_roundabout(lag_s: float) -> None:
+    """Four UAVs 10 m out, two paths 0.5 m off the centre, through a rate lag. From about 3 m
+    apart each is squeezed between its two perpendicular neighbours (one asks for a turn left, the
+    other right): turning each the way that violated its constraints least turned two of them into
+    each other (0.61 m at 0.2 s, 0.23 m at 0.3 s); all four turning right keep 2 r_c + margin."""
+    starts = [(-10, 0, 0), (0, -10, math.pi / 2), (10, 0.5, math.pi), (0.5, 10, -math.pi / 2)]
+    goals = [(10, 0), (0, 10), (-10, 0.5), (0.5, -10)]
+    sep, done, _ = fly(starts, goals, 1.0, 1.0, t_s=60.0, lag_s=lag_s)
+    assert done.all() and sep >= 2 * R_C + 0.05, sep
+
+
+def test_infeasible_squeezed_turns_right_short_of_rate_turns_the_asked_way() -> None:
+    wbar = np.array([1.0, 1.0])
+    # row 0: one neighbour needs omega >= 0.5, another omega <= -0.2 (a > 0 slot violated least by left)
+    # row 1: one neighbour needs omega >= 1.4: only the rate limit is short
+    a = np.array([[4.0, -1.0], [2.0, 0.0]])
+    b = np.array([[2.0, 0.2], [2.8, -np.inf]])
+    omega, infeasible = cbf.solve(np.zeros(2), a, b, wbar)
+    assert infeasible.tolist() == [True, True]
+    assert omega.tolist() == [-1.0, 1.0]
+
+
+def test_a_uav_with_time_to_lose_swerves_wide_and_the_other_flies_on() -> None:
+    """A right-angle crossing: with neither yielding the give-way one (the other on its right) is
+    turned 6 m off its line and the other 5 m; with the first one yielding (it has time to
+    lose) the other keeps to its line within 0.3 m and both arrive."""
+    starts, goals = [(-6, 0.3, 0), (0, -6, math.pi / 2)], [(6, 0.3), (0, 6)]
+    off = []
+    for yielding in (None, [True, False]):
+        track = []
+        sep, done, _ = fly(starts, goals, 1.0, 1.5, t_s=60.0, yielding=yielding, track=track)
+        assert done.all() and sep >= 2 * R_C, sep
+        off.append(float(np.abs(np.asarray(track)[:, 1, 0]).max()))  # UAV 1's cross-track, off x = 0
+    assert off[1] < 0.3 and off[0] > 3 * off[1], off
 
 
 def test_eight_in_a_circle_to_the_antipodes() -> None:

@@ -60,3 +60,15 @@ def test_abreast_and_held_off_its_turn_the_companion_drops_back_until_behind(tmp
     assert n._avoid(0.0, 0.0, 0.0, 0.0, now, 10.0) == wbar  # the manoeuvre has a memory
     n.peers.traffic = {2: Traffic(2.0, -1.2, 1.0, 0.0, now, 8, "fly", "b")}
     assert n._avoid(0.0, 0.0, 0.0, 0.0, now, 10.0) == 0.0  # it is behind UAV 2: the law again
+
+
+def test_with_time_to_lose_the_companion_swerves_wider(tmp_path: Path) -> None:
+    """UAV 2 crosses 3 m ahead from the right (1.5 m off UAV 1's line, flying north). Both swerve;
+    the one whose law has it losing time (``LawState.absorbing``) keeps ``yield_margin_m`` more."""
+    n = node(tmp_path)
+    now = time.time()
+    rates = []
+    for yielding in (False, True):
+        n.peers.traffic = {2: Traffic(3.0, -1.5, 0.0, 1.0, now, 7, "fly", "b")}
+        rates.append(n._avoid(0.0, 0.0, 0.0, 0.0, now, 10.0, 0.02, yielding))
+    assert rates[0] < -0.1 and rates[1] < rates[0] - 0.1, rates  # right, behind it; wider when yielding

@@ -248,3 +248,16 @@ def test_crossing6_in_sitl_keeps_two_disks_apart_and_arrives_together(tmp_path: 
     assert s["arrived"] == 6 and s["ok"], s
     assert s["min_separation_m"] >= s["safe_separation_m"] == 1.0 and s["pairs_closer_than_2rc"] == 0, s
     assert s["spread_s"] <= 0.10 and s["ratio"] <= 1.5, s
+
+
+def test_sim3_crossing_with_the_barrier_filter_in_sitl_keeps_two_disks_apart(tmp_path: Path) -> None:
+    """Four companions whose straight paths meet near the origin at 10 s (two of them 0.5 m off
+    it), the barrier filter on, the fakes' default px4 plant unknown to them. Squeezed between
+    perpendicular neighbours they turn right together (a roundabout): the pair that came to
+    0.435 m when each turned the way that violated its constraints least now keeps 2 r_c."""
+    cfg = tmp_path / "sim3_crossing.toml"
+    cfg.write_text((ROOT / "mission_configs" / "sim3_crossing.toml").read_text())
+    (s,) = replay_json(str(cfg), "--set", "avoidance.method=cbf", "--out", str(tmp_path), timeout_s=300)
+    assert s["arrived"] == 4 and s["ok"], s
+    assert s["min_separation_m"] >= s["safe_separation_m"] == 1.0 and s["pairs_closer_than_2rc"] == 0, s
+    assert s["spread_s"] <= 0.10 and s["ratio"] <= 1.5, s

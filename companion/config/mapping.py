@@ -45,6 +45,7 @@ def cbf_config(cfg: MissionConfig) -> CbfConfig:
         min_lookahead_s=a.min_lookahead_s,
         drop_back_m=a.drop_back_m,
         drop_back_after_s=a.drop_back_after_s,
+        yield_margin_m=a.yield_margin_m,
     )
 
 

@@ -205,6 +205,12 @@ class Avoidance:
         low=0.0,
     )
     drop_back_after_s: float = doc(0.2, "`cbf`: ... once held off its turn this long without a break", low=0.0)
+    yield_margin_m: float = doc(
+        0.2,
+        "`cbf`: added to the margin of a UAV with time to lose (in its holding pattern): its swerve costs"
+        " the team nothing, the one on the team's critical path flies on",
+        low=0.0,
+    )
 
 
 @dataclass(frozen=True)

@@ -61,10 +61,24 @@ state (:class:`DropBack`); a caller that keeps none gets the filter without it.
 The horizon tau ends at the team's deadline (:func:`horizon`): the team stops there, and flown on
 straight past their targets, two arriving UAVs look like a collision that will never happen.
 
+Who swerves wide: a UAV with time to lose (the law has it in its holding pattern,
+``yielding``) keeps ``yield_margin_m`` more from every cooperative neighbour, so it swerves
+earlier and wider and the other, on the team's critical path, is pushed less; every swerve of
+that one is late arrival, which raises the team's deadline for all. Measured without it, on
+the six-UAV crossing mission: its slowest UAV, pushed round in the middle by the five early
+ones, raised the deadline 0.03 s a tick for 2.5 s, and the deadline receded 18 s. It needs no
+message: each knows its own slack.
+
 Limits: a constant-speed vehicle cannot stop, and the rate limit bounds what it can do; where
-the constraints cannot all be met (``infeasible``) the UAV turns at full rate in the direction
-that violates them least (right on a tie). From far enough apart (each needs about
-sqrt(2 rho r + r^2) to turn clear) a pair always can; packed tighter, no filter can promise it.
+the constraints cannot all be met (``infeasible``) there are two cases. Squeezed between
+neighbours on both sides (one pair's constraint asks for a turn left, another's for a turn
+right), the UAV turns right at full rate, as a tie does: in a symmetric crossing all of them
+are squeezed at once, and turning each the way that violates its constraints least turned two
+into each other (0.61 m through a 0.2 s response lag, 0.23 m at 0.3 s; the four of them all
+turning right make a roundabout and keep 1.11 m). Short only of rate (every constraint asks the
+same way), it turns at full rate that way (the least violation). From far enough apart (each
+needs about sqrt(2 rho r + r^2) to turn clear) a pair always can; packed tighter, no filter can
+promise it.
 
 Pure and vectorised: one UAV with a few neighbours on the companion, N UAVs with K neighbour
 slots each in the simulator, the same function.
@@ -97,6 +111,7 @@ class CbfConfig:
     min_lookahead_s: float = 0.5  # the turn's effect on the miss distance is weighed at least this far ahead
     drop_back_m: float = 1.6  # a give-way UAV abreast closer than this, held off its turn, drops back (0: never)
     drop_back_after_s: float = 0.2  # ... once held off this long without a break
+    yield_margin_m: float = 0.2  # added to the margin of a UAV with time to lose (see "Who swerves wide")
 
 
 def _encounter(
@@ -197,15 +212,18 @@ def constraints(
 def solve(omega_nom: np.ndarray, a: np.ndarray, b: np.ndarray, wbar: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The rate closest to ``omega_nom`` with a omega >= b for every slot and |omega| <= wbar.
 
-    Exact for this one-dimensional QP: the feasible set is an interval. Where it is empty, the
-    rate limit that violates the constraints least (right, -wbar, on a tie). Returns
-    ``(omega, infeasible)``.
+    Exact for this one-dimensional QP: the feasible set is an interval. Where it is empty
+    (``infeasible``), one of two cases (module docstring, "Limits"): squeezed, the constraints
+    themselves conflict (one neighbour needs a turn left, another a turn right): right at full
+    rate, the roundabout; otherwise only the rate limit is short: the rate limit that violates
+    the constraints least (right on a tie). Returns ``(omega, infeasible)``.
     """
     wbar = np.asarray(wbar, float)
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = b / a
     lo = np.max(np.where(a > 0, ratio, -np.inf), axis=1)
     hi = np.min(np.where(a < 0, ratio, np.inf), axis=1)
+    squeezed = lo > hi
     flat_bad = np.any((a == 0) & (b > 0), axis=1)
     lo, hi = np.maximum(lo, -wbar), np.minimum(hi, wbar)
     ok = (lo <= hi) & ~flat_bad
@@ -216,7 +234,7 @@ def solve(omega_nom: np.ndarray, a: np.ndarray, b: np.ndarray, wbar: np.ndarray)
         return slack.min(axis=1)
 
     left, right = worst(wbar), worst(-wbar)
-    fallback = np.where(left > right, wbar, -wbar)
+    fallback = np.where(squeezed | (left <= right), -wbar, wbar)
     return np.where(ok, clipped, fallback), ~ok
 
 
@@ -319,13 +337,16 @@ def filter_rate(
     drop_back_state: DropBack | None = None,
     ids: np.ndarray | None = None,
     period_s: float = 0.02,
+    yielding: np.ndarray | None = None,
 ) -> Filtered:
     """The law's yaw rate, made safe. All neighbour arrays (N, K): positions and ENU velocities
     predicted to now, ``valid`` slots, ``cooperative`` (runs this filter now), ``age_s`` of the
     prediction; ``horizon_s`` (N,) from :func:`horizon` (None: ``cfg.range_s``);
     ``drop_back_state``: the state :func:`drop_back` returned last tick (None: no drop-back) and
     ``ids`` (N, K) the caller's id of the UAV in each slot (None: the slot's index), ``period_s``
-    the time since the last call.
+    the time since the last call; ``yielding`` (N,) the UAVs with time to lose (the law's
+    holding pattern: ``LawState.absorbing``), which keep ``cfg.yield_margin_m`` more from
+    cooperative neighbours (None: none).
     Three stages: the pair constraints, the drop-back's nominal, the QP.
     """
     omega_nom = np.asarray(omega_nom, float)
@@ -338,6 +359,8 @@ def filter_rate(
     safety = 2.0 * disk_radius_m + cfg.margin_m + cfg.stale_growth_m_s * np.maximum(age_s - cfg.stale_after_s, 0.0)
     _, _, abreast, j_left = _encounter(px, py, th_i, heading_j)
     safety = np.where(coop & abreast & j_left, 2.0 * disk_radius_m, safety)  # stands_on
+    if yielding is not None:  # time to lose: a wider berth (module docstring, "Who swerves wide")
+        safety = safety + np.where(np.asarray(yielding, bool)[:, None] & coop, cfg.yield_margin_m, 0.0)
     a, b, _ = constraints(
         x_m, y_m, theta_rad, speed_m_s, ox_m, oy_m, ovx_m_s, ovy_m_s, safety, share, valid, cfg, horizon_s
     )
