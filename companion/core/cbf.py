@@ -141,23 +141,30 @@ def shares(
     heading_i: np.ndarray,
     heading_j: np.ndarray,
     cooperative: np.ndarray,
+    encounter: tuple[np.ndarray, ...] | None = None,
 ) -> np.ndarray:
     """This UAV's share of each pair's constraint: 1 (the whole), 0 when it is being overtaken.
 
     ``px, py`` = p_j - p_i (N, K); headings of i (N, 1) and j (N, K); ``cooperative`` (N, K): the
-    neighbour runs the same filter now. An overtaken UAV (the other behind it, overtaking) gets 0.
+    neighbour runs the same filter now; ``encounter``: :func:`_encounter` of these, if the caller
+    has it already. An overtaken UAV (the other behind it, overtaking) gets 0.
     """
-    overtaking, overtaken, _, _ = _encounter(px, py, heading_i, heading_j)
+    overtaking, overtaken, _, _ = encounter or _encounter(px, py, heading_i, heading_j)
     out = np.where(overtaking, 1.0, np.where(overtaken, 0.0, CROSSING_SHARE))
     return np.where(cooperative, out, 1.0)
 
 
 def stands_on(
-    px: np.ndarray, py: np.ndarray, heading_i: np.ndarray, heading_j: np.ndarray, cooperative: np.ndarray
+    px: np.ndarray,
+    py: np.ndarray,
+    heading_i: np.ndarray,
+    heading_j: np.ndarray,
+    cooperative: np.ndarray,
+    encounter: tuple[np.ndarray, ...] | None = None,
 ) -> np.ndarray:
     """Abreast pairs: True where this UAV stands on (it has the other on its left: the other,
     which has this one on its right, gives way). Same arguments as :func:`shares`."""
-    _, _, abreast, j_on_left = _encounter(px, py, heading_i, heading_j)
+    _, _, abreast, j_on_left = encounter or _encounter(px, py, heading_i, heading_j)
     return cooperative & abreast & j_on_left
 
 
@@ -355,10 +362,11 @@ def filter_rate(
     moving = np.hypot(ovx_m_s, ovy_m_s) > 0.05
     coop = cooperative & moving & (age_s < cfg.stale_after_s)
     px, py = ox_m - np.asarray(x_m)[:, None], oy_m - np.asarray(y_m)[:, None]
-    share = shares(px, py, th_i, heading_j, coop)
+    enc = _encounter(px, py, th_i, heading_j)  # classified once: the shares, the stand-on, the drop-back
+    _, _, abreast, j_left = enc
+    share = shares(px, py, th_i, heading_j, coop, enc)
     safety = 2.0 * disk_radius_m + cfg.margin_m + cfg.stale_growth_m_s * np.maximum(age_s - cfg.stale_after_s, 0.0)
-    _, _, abreast, j_left = _encounter(px, py, th_i, heading_j)
-    safety = np.where(coop & abreast & j_left, 2.0 * disk_radius_m, safety)  # stands_on
+    safety = np.where(stands_on(px, py, th_i, heading_j, coop, enc), 2.0 * disk_radius_m, safety)
     if yielding is not None:  # time to lose: a wider berth (module docstring, "Who swerves wide")
         safety = safety + np.where(np.asarray(yielding, bool)[:, None] & coop, cfg.yield_margin_m, 0.0)
     a, b, _ = constraints(
