@@ -76,11 +76,12 @@ def path_length(r_m: Any, phi_rad: Any, rho_m: Any) -> Any:
     return path_length_as(r, phi, rho, in_region(r, phi, rho))
 
 
-def path_length_as(r_m: Any, phi_rad: Any, rho_m: Any, inside: Any) -> Any:
+def path_length_as(r_m: Any, phi_rad: Any, rho_m: Any, inside: Any, xp: Any = None) -> Any:
     """L on the branch a controller has chosen: CC where ``inside``, else CS (continued by its
     arc 2 rho p just inside D; CC is not continuous across the boundary, CS is). A law with
-    hysteresis on entering D prices the path it flies, not the one the geometric test picks."""
-    xp = namespace(r_m, phi_rad, rho_m)
+    hysteresis on entering D prices the path it flies, not the one the geometric test picks.
+    (``xp``: the namespace, when the caller has it.)"""
+    xp = xp or namespace(r_m, phi_rad, rho_m)
     p = xp.abs(phi_rad)
     if xp is scalar:  # one branch only: half the work on the companion's hot path
         if r_m <= 0.0:
@@ -102,16 +103,16 @@ def path_length_as(r_m: Any, phi_rad: Any, rho_m: Any, inside: Any) -> Any:
 SUBSET_MIN = 64  # from this many elements the CC branch is evaluated on its own elements only
 
 
-def length_behind(r_m: Any, rho_m: Any) -> Any:
+def length_behind(r_m: Any, rho_m: Any, xp: Any = None) -> Any:
     """L(r, pi; rho): the target straight behind. Half a turn and a bit more on the left circle,
     then the tangent, whose length is r (the circle's centre is rho abeam, the target r behind)."""
-    xp = namespace(r_m, rho_m)
+    xp = xp or namespace(r_m, rho_m)
     return rho_m * (PI + 2.0 * xp.arctan2(rho_m, r_m)) + r_m
 
 
-def length_gap(r_m: Any, rho_m: Any) -> tuple[Any, Any]:
+def length_gap(r_m: Any, rho_m: Any, xp: Any = None) -> tuple[Any, Any]:
     """Schur gap (lo, hi) of path lengths no path from distance r can have; lo == hi if none."""
-    xp = namespace(r_m, rho_m)
+    xp = xp or namespace(r_m, rho_m)
     near = r_m < 2.0 * rho_m
     pb = xp.arcsin(xp.clip(r_m / (2.0 * rho_m), 0.0, 1.0))
     lo = xp.where(near, 2.0 * rho_m * pb, r_m)
@@ -153,7 +154,13 @@ def _newton_update(r: Any, target: Any, rho: Any, x: Any, a: Any, b: Any, tol_m:
 
 
 def bearing_for_length(
-    r_m: Any, length_m: Any, rho_m: Any, guess_rad: Any = None, tol_m: float = 1e-10, l_pi_m: Any = None
+    r_m: Any,
+    length_m: Any,
+    rho_m: Any,
+    guess_rad: Any = None,
+    tol_m: float = 1e-10,
+    l_pi_m: Any = None,
+    xp: Any = None,
 ) -> Any:
     """|phi| in [0, pi] on the curvature-feasible branch with L(r, |phi|) = length.
 
@@ -162,15 +169,17 @@ def bearing_for_length(
     (never leaves the branch); a ``guess_rad`` from the previous tick saves iterations, and a
     caller that has L(r, pi) already passes it as ``l_pi_m``.
     """
-    xp = namespace(r_m, length_m, rho_m)
-    if xp is not scalar and np.size(r_m) * np.size(length_m) * np.size(rho_m) <= PER_ELEMENT_MAX:
+    xp = xp or namespace(r_m, length_m, rho_m)
+    if xp is scalar:  # the clamped ends (below) first, without the rest: most of a flight's ticks
+        l_pi = length_behind(r_m, rho_m, xp) if l_pi_m is None else l_pi_m
+        if length_m <= r_m or length_m >= l_pi:
+            return 0.0 if length_m <= r_m else PI
+    elif np.size(r_m) * np.size(length_m) * np.size(rho_m) <= PER_ELEMENT_MAX:
         return _per_element(bearing_for_length, r_m, length_m, rho_m, guess_rad, tol_m, l_pi_m)
     r = xp.asarray(r_m)
     target = xp.asarray(length_m)
     rho = xp.asarray(rho_m)
     l_pi = length_behind(r, rho) if l_pi_m is None else l_pi_m
-    if xp is scalar and (target <= r or target >= l_pi):  # the clamped ends (below), without the rest
-        return 0.0 if target <= r else PI
     near = r < 2.0 * rho
     pb = xp.where(near, xp.arcsin(xp.clip(r / (2.0 * rho), 0.0, 1.0)), HALF_PI)
     gap_lo = xp.where(near, 2.0 * rho * pb, l_pi)
@@ -227,9 +236,9 @@ def _per_element(fn: Any, *args: Any) -> np.ndarray:
     return out
 
 
-def heading_to_target(x_m: Any, y_m: Any, theta_rad: Any, xt_m: Any, yt_m: Any) -> tuple[Any, Any]:
+def heading_to_target(x_m: Any, y_m: Any, theta_rad: Any, xt_m: Any, yt_m: Any, xp: Any = None) -> tuple[Any, Any]:
     """Polar state (r_m, phi_rad) of a pose relative to its target, ENU."""
-    xp = namespace(x_m, y_m, theta_rad, xt_m, yt_m)
+    xp = xp or namespace(x_m, y_m, theta_rad, xt_m, yt_m)
     dx = xt_m - x_m
     dy = yt_m - y_m
     r = xp.hypot(dx, dy)

@@ -15,10 +15,10 @@ from typing import Any
 from companion.core.xp import wrap_pi
 
 
-def blend(pred: Any, meas: Any, alpha: float, angle: bool = False) -> Any:
+def blend(pred: Any, meas: Any, alpha: float, angle: bool = False, xp: Any = None) -> Any:
     """Complementary correction of a prediction towards a measurement."""
     if angle:
-        return pred + alpha * wrap_pi(meas - pred)
+        return pred + alpha * wrap_pi(meas - pred, xp)
     return pred + alpha * (meas - pred)
 
 

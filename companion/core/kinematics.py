@@ -8,15 +8,23 @@ from companion.core.xp import namespace
 
 
 def propagate(
-    x_m: Any, y_m: Any, theta_rad: Any, ds_m: Any, omega_cmd: Any, omega_act: Any, dt_s: float, lag_s: Any
+    x_m: Any,
+    y_m: Any,
+    theta_rad: Any,
+    ds_m: Any,
+    omega_cmd: Any,
+    omega_act: Any,
+    dt_s: float,
+    lag_s: Any,
+    xp: Any = None,
 ) -> tuple[Any, Any, Any, Any]:
     """Fly ``ds_m`` in ``dt_s`` with the yaw rate relaxing from omega_act to omega_cmd.
 
     Returns (x, y, theta, yaw rate at the end). The heading is exact for a first-order lag
     (time constant ``lag_s``, 0: none); the position follows the arc of the mean rate, which
-    is exact when the rate is constant.
+    is exact when the rate is constant. (``xp``: the namespace, when the caller has it.)
     """
-    xp = namespace(x_m, omega_cmd, lag_s)
+    xp = xp or namespace(x_m, omega_cmd, lag_s)
     lag = xp.maximum(lag_s, 1e-9)  # per UAV; 0 (no lag) is the limit, exp(-dt / 1e-9) = 0
     a = xp.exp(-dt_s / lag)
     dth = omega_cmd * dt_s + (omega_act - omega_cmd) * lag * (1.0 - a)

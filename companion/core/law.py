@@ -72,6 +72,7 @@ from companion.core.kinematics import propagate
 from companion.core.xp import namespace, wrap_pi
 
 NEG_INF = float("-inf")
+INF = float("inf")
 SAME_COAST_S = 1e-3  # coasts this close price the same own epoch (within a millisecond of flight)
 TICK_SMOOTH_S = 0.5  # the loop's period is averaged over this long: a scheduler's jitter is not a rate
 
@@ -241,9 +242,9 @@ def paper_step(obs: Obs, neighbour_max: Any, state: LawState, cfg: LawConfig) ->
     sigma = xp.where(phi >= 0.0, 1.0, -1.0)  # sgn(0) taken as +1 so phi = 0 can still open
     p_d = bearing_for_length(r, v * t_d, rho, state.p_guess)  # (the last tick's bearing: the solver's start)
     omega_p = xp.clip(cfg.k_theta * wrap_pi(phi - sigma * p_d, xp), -wbar, wbar)
-    use_opt = xp.logical_or(in_region(r, phi, rho), synced)
+    use_opt = in_region(r, phi, rho) | synced
     omega = xp.where(use_opt, optimal_rate(r, phi, wbar, rho), omega_p)
-    every_crossing = xp.logical_or(synced, True)  # the paper counts any crossing (True, shaped like synced)
+    every_crossing = synced | True  # the paper counts any crossing (True, shaped like synced)
     return omega, t_own, replace(state, synced=synced, p_guess=p_d), every_crossing
 
 
@@ -326,21 +327,22 @@ def _predict(obs: Obs, state: LawState, cfg: LawConfig, lag: Any, xp: Any) -> di
     dt_model = elapsed if elapsed > 0.0 else 1e-3
     tick = xp.where(
         state.tick_s == state.tick_s,
-        state.tick_s + (elapsed - state.tick_s) * min(1.0, dt_model / TICK_SMOOTH_S),
+        state.tick_s + (elapsed - state.tick_s) * xp.minimum(1.0, dt_model / TICK_SMOOTH_S),
         elapsed,
     )
     hold = xp.maximum(cfg.dt_s, tick)
     ex, ey, eth, w_a = propagate(
-        state.est_x, state.est_y, state.est_th, v * dt_model, state.omega_cmd, state.omega_act, dt_model, lag
+        state.est_x, state.est_y, state.est_th, v * dt_model, state.omega_cmd, state.omega_act, dt_model, lag, xp
     )
     alpha = gain(dt_model, cfg.pose_filter_s)
     fresh = ex != ex  # NaN: first tick, take the measurement
     ex = xp.where(fresh, obs.x_m, blend(ex, obs.x_m, alpha))
     ey = xp.where(fresh, obs.y_m, blend(ey, obs.y_m, alpha))
-    eth = xp.where(fresh, obs.theta_rad, blend(eth, obs.theta_rad, alpha, angle=True))
+    eth = xp.where(fresh, obs.theta_rad, blend(eth, obs.theta_rad, alpha, angle=True, xp=xp))
     coast = lag + obs.dead_s  # the rate now keeps acting this long before the new command does
     est = {"ex": ex, "ey": ey, "eth": eth, "w_a": w_a, "hold": hold, "tick": tick, "lag": lag}
-    return {**est, **_coasted(est, coast, obs, xp)}
+    est.update(_coasted(est, coast, obs, xp))
+    return est
 
 
 def _coasted(est: dict, coast: Any, obs: Obs, xp: Any) -> dict:
@@ -383,7 +385,7 @@ def _feasible(pred: dict, obs: Obs, state: LawState, cfg: LawConfig, rho: Any, x
     turning towards is priced on its arc, the continuation of CS, not on the CC loop the
     geometric test would pick (that mismatch was a livelock at r = 2 rho).
     """
-    r, phi = heading_to_target(pred["x"], pred["y"], pred["theta"], obs.xt_m, obs.yt_m)
+    r, phi = heading_to_target(pred["x"], pred["y"], pred["theta"], obs.xt_m, obs.yt_m, xp)
     p = xp.abs(phi)
     margin = r - 2.0 * rho * xp.sin(p)  # < 0: the target is inside the circle the UAV turns on
     # How far inside: (rho^2 - |target - centre|^2) / 2 rho = -r margin / 2 rho ~ rho - |t - c|, in
@@ -394,10 +396,10 @@ def _feasible(pred: dict, obs: Obs, state: LawState, cfg: LawConfig, rho: Any, x
     depth = -r * margin / (2.0 * rho) - cfg.arrival_radius_m
     band = cfg.region_hyst * rho
     in_d = xp.where(state.in_d, depth > -band, depth > 0.0)
-    length = path_length_as(r, phi, rho, xp.logical_and(in_d, margin < 0.0))
+    length = path_length_as(r, phi, rho, in_d & (margin < 0.0), xp)
     near = r < 2.0 * rho  # on the low branch (r < 2 rho) a path stretches only to 2 rho p_b: the Schur gap
-    low = xp.logical_and(near, xp.logical_not(in_d))
-    gap_lo, gap_hi = length_gap(r, rho)
+    low = near & xp.logical_not(in_d)
+    gap_lo, gap_hi = length_gap(r, rho, xp)
     side = xp.where(phi > cfg.side_hyst_rad, 1.0, xp.where(phi < -cfg.side_hyst_rad, -1.0, state.side))
     return {
         "r": r,
@@ -436,35 +438,35 @@ def _team_deadline(
     above = own_epoch > base + cfg.raise_deadband_s
     cand = xp.maximum(base, xp.where(above, own_epoch, NEG_INF))
     need = v * (cand - now - horizon) + lead
-    in_gap = xp.logical_and(xp.logical_and(geo["low"], geo["top"] + v * cfg.gap_tol_s < need), need < geo["gap_hi"])
+    in_gap = geo["low"] & (geo["top"] + v * cfg.gap_tol_s < need) & (need < geo["gap_hi"])
     # A loop-sized raise must reach the whole team before anyone commits (it takes up to
     # settle_s to cross the graph): closer to the commit than that, part of the team would
     # arrive and the rest loop. Too late to take the team round: commit instead (stage 4).
-    window = cfg.lock_T_s + cfg.settle_s + 2.0 * cfg.dt_s if cfg.lock_T_s > 0 else float("-inf")
-    heard_before = state.heard_s < float("inf")
-    gap_too_late = xp.logical_and(xp.logical_and(in_gap, heard_before), base - now < window)
-    in_gap = xp.logical_and(in_gap, xp.logical_not(gap_too_late))
+    window = cfg.lock_T_s + cfg.settle_s + 2.0 * cfg.dt_s if cfg.lock_T_s > 0 else NEG_INF
+    heard_before = state.heard_s < INF
+    gap_too_late = in_gap & heard_before & (base - now < window)
+    in_gap = in_gap & xp.logical_not(gap_too_late)
     own_epoch = xp.where(in_gap, now + horizon + (geo["gap_hi"] - lead) / v + 1e-6, own_epoch)
     # A locked UAV keeps its own epoch out (in the last instants the coast prediction can pass
     # the target and L jumps); it speaks again only once its deadline is ``unlock_s`` past.
-    missed = xp.logical_and(state.locked, now > state.lock_deadline_s + cfg.unlock_s)
-    locked_prev = xp.logical_and(state.locked, xp.logical_not(missed))
+    missed = state.locked & (now > state.lock_deadline_s + cfg.unlock_s)
+    locked_prev = state.locked & xp.logical_not(missed)
     # A re-read pose (carried by its velocity, its heading not) is no evidence of being late:
     # under load each stale stretch raised the sticky deadline a little, and it never came down.
-    over = xp.logical_and(own_epoch > base + cfg.raise_deadband_s, xp.logical_not(locked_prev))
-    over = xp.logical_and(over, obs.fresh)
-    started = state.over_since_s < float("inf")
-    over_since = xp.where(over, xp.where(started, state.over_since_s, now), float("inf"))
-    over_min = xp.where(over, xp.where(started, xp.minimum(state.over_min_s, own_epoch), own_epoch), float("inf"))
+    over = (own_epoch > base + cfg.raise_deadband_s) & xp.logical_not(locked_prev)
+    over = over & obs.fresh
+    # Not over before, both are inf: the minima then start the stretch (since now, at this epoch).
+    over_since = xp.where(over, xp.minimum(state.over_since_s, now), INF)
+    over_min = xp.where(over, xp.minimum(state.over_min_s, own_epoch), INF)
     first = base == NEG_INF
-    persistent = xp.logical_and(over, xp.logical_or(now - over_since >= cfg.raise_persist_s, first))
-    raised = xp.where(persistent, xp.where(first, own_epoch, over_min), NEG_INF)
+    persistent = over & ((now - over_since >= cfg.raise_persist_s) | first)
+    raised = xp.where(persistent, over_min, NEG_INF)  # the first value: over_min is this own epoch
     deadline = xp.maximum(base, raised)
     return {
         "deadline": deadline,
         "own_raise": xp.where(base > NEG_INF, xp.maximum(raised - base, 0.0), 0.0),
         "over_since": over_since,  # still over after a raise: a UAV that keeps falling behind raises at once
-        "over_min": xp.where(persistent, float("inf"), over_min),
+        "over_min": xp.where(persistent, INF, over_min),
         "gap_too_late": gap_too_late,
         "locked_prev": locked_prev,
         "heard_before": heard_before,
@@ -487,22 +489,17 @@ def _commit(
     use = xp.where(locked_prev, state.lock_deadline_s, team["deadline"])
     to_go = pred["horizon"] + (geo["length"] - lead) / v
     slack = use - now - to_go  # > 0: early, must lose this much time
-    heard = xp.logical_or(xp.logical_or(neighbour_max > NEG_INF, not cfg.expect_peers), heard_before)
-    heard_s = xp.where(xp.logical_and(heard, xp.logical_not(heard_before)), now, state.heard_s)
+    heard = (neighbour_max > NEG_INF) | (not cfg.expect_peers) | heard_before
+    heard_s = xp.where(heard & xp.logical_not(heard_before), now, state.heard_s)
     settled = now - heard_s >= cfg.settle_s
-    due = xp.logical_and(use - now < cfg.lock_T_s, slack > -cfg.lock_slack_s) if cfg.lock_T_s > 0 else False
-    lock_now = xp.logical_and(
-        xp.logical_or(due, team["gap_too_late"]),
-        xp.logical_and(xp.logical_and(xp.logical_not(locked_prev), heard), settled),
-    )
-    counts = xp.logical_and(
-        (use - now) <= (geo["length"] - lead) / v + cfg.count_tol_s, xp.logical_or(heard, locked_prev)
-    )
+    due = ((use - now < cfg.lock_T_s) & (slack > -cfg.lock_slack_s)) if cfg.lock_T_s > 0 else False
+    lock_now = (due | team["gap_too_late"]) & (xp.logical_not(locked_prev) & heard & settled)
+    counts = ((use - now) <= (geo["length"] - lead) / v + cfg.count_tol_s) & (heard | locked_prev)
     return {
         "use": use,
         "slack": slack,
         "heard_s": heard_s,
-        "locked": xp.logical_or(locked_prev, lock_now),
+        "locked": locked_prev | lock_now,
         "lock_deadline": xp.where(lock_now, use, state.lock_deadline_s),
         "counts": counts,
     }
@@ -531,26 +528,26 @@ def _steer(
     r, p, side, near, low = geo["r"], geo["p"], geo["side"], geo["near"], geo["low"]
     locked_prev = team["locked_prev"]
     need = v * (com["use"] - now - pred["horizon"] - cfg.margin_s) + cfg.arrival_radius_m
-    need = xp.where(xp.logical_and(locked_prev, near), xp.minimum(need, geo["gap_lo"]), need)
+    need = xp.where(locked_prev & near, xp.minimum(need, geo["gap_lo"]), need)
     # Losing time starts only for slack above the pose's timing noise, and then goes on until the
     # UAV is on time: the bearing for an excess e is ~ e^(1/3), so +-1 mm of jitter about zero
     # (1-2 ms at these speeds) swung p_d between 0 and 0.05-0.08 rad, the yaw rate between 0 and
     # -wbar, tick after tick, on every UAV flying its optimal path (SITL).
     early_s = (need - geo["length"]) / v
     absorbing = xp.where(state.absorbing, early_s > 0.0, early_s > cfg.absorb_min_s)
-    homing = xp.logical_and(locked_prev, geo["length"] / v < cfg.home_T_s)
-    optimal = xp.logical_or(homing, xp.logical_not(absorbing))
+    homing = locked_prev & (geo["length"] / v < cfg.home_T_s)
+    optimal = homing | xp.logical_not(absorbing)
     need = xp.where(optimal, xp.minimum(need, geo["length"]), need)
-    l_pi = length_behind(r, rho)
-    p_d = bearing_for_length(r, need, rho, state.p_guess, l_pi_m=l_pi)
+    l_pi = length_behind(r, rho, xp)
+    p_d = bearing_for_length(r, need, rho, state.p_guess, l_pi_m=l_pi, xp=xp)
     p_b = xp.arcsin(xp.clip(r / (2.0 * rho), 0.0, 1.0))
-    cliff = xp.logical_and(xp.logical_and(low, p_b - p < cfg.cliff_rad), need < geo["top"] + v * cfg.gap_tol_s)
-    p_d = xp.where(xp.logical_and(cliff, p < PI - p_b), xp.minimum(p_d, p), p_d)  # not on the high branch
+    cliff = low & (p_b - p < cfg.cliff_rad) & (need < geo["top"] + v * cfg.gap_tol_s)
+    p_d = xp.where(cliff & (p < PI - p_b), xp.minimum(p_d, p), p_d)  # not on the high branch
     hold_r = cfg.loiter_radius_rho * rho
     p_cap = xp.clip(0.5 * PI + 0.5 * PI * (hold_r - r) / rho, 0.0, PI)
     capped = p_d > p_cap
     p_d = xp.where(capped, p_cap, p_d)
-    reachable = xp.logical_or(need < l_pi, capped)
+    reachable = (need < l_pi) | capped
     # The ramp is a gain too: homing, p_d is the predicted bearing itself and omega = wbar p_d /
     # width, 35 /s at wbar = 1.75 on a 0.05 rad ramp. Its slope is bounded as k_eff is (0.5 /
     # hold): at 20 Hz with jitter (holds of 50-110 ms) the unbounded ramp swung the yaw rate
@@ -568,10 +565,10 @@ def _steer(
     # The last metres: closer than the coast, the predicted pose is truncated (it must not fly
     # past the target) and the bearing loop steers on a pose the command cannot reach in time.
     # There the rate is the one whose lagged response passes through the target (``_last_metres``).
-    last = xp.logical_and(xp.logical_and(optimal, xp.logical_not(geo["in_d"])), pred["truncated"])
+    last = optimal & xp.logical_not(geo["in_d"]) & pred["truncated"]
     if xp.any(last):  # only there (one UAV: most ticks skip it)
         u_last, ahead = _last_metres(pred, obs, wbar, xp)
-        omega_p = xp.where(xp.logical_and(last, ahead), u_last, omega_p)
+        omega_p = xp.where(last & ahead, u_last, omega_p)
     return xp.where(geo["in_d"], -side * wbar, omega_p), p_d, absorbing
 
 
@@ -589,7 +586,7 @@ def _last_metres(pred: dict, obs: Obs, wbar: Any, xp: Any) -> tuple[Any, Any]:
     gain, 3 and more, missed more 1 cm discs on the `px4` plant: 4 of 336 against 3.)
     """
     v = obs.speed_m_s
-    r, phi = heading_to_target(pred["ex"], pred["ey"], pred["eth"], obs.xt_m, obs.yt_m)
+    r, phi = heading_to_target(pred["ex"], pred["ey"], pred["eth"], obs.xt_m, obs.yt_m, xp)
     t_go = r / v
     tau = xp.maximum(pred["lag"], 1e-3)
     t1 = xp.maximum(t_go - obs.dead_s, 0.0)
@@ -610,13 +607,13 @@ def _monitor(team: dict, com: dict, obs: Obs, state: LawState, cfg: LawConfig, x
     """
     now, deadline = obs.now_s, team["deadline"]
     w = cfg.converge_window_s
-    started = xp.logical_and(state.watch_s > NEG_INF, state.watch_deadline_s > NEG_INF)
+    started = (state.watch_s > NEG_INF) & (state.watch_deadline_s > NEG_INF)
     own = state.own_raise_s + team["own_raise"]
-    done = xp.logical_and(started, now - state.watch_s >= w)
+    done = started & (now - state.watch_s >= w)
     rise = deadline - state.watch_deadline_s
-    bad = xp.logical_and(done, rise > 0.8 * w) if w > 0 else False
+    bad = (done & (rise > 0.8 * w)) if w > 0 else False
     settled = now - com["heard_s"] >= cfg.settle_s
-    restart = xp.logical_and(xp.logical_or(done, xp.logical_not(started)), settled)
+    restart = (done | xp.logical_not(started)) & settled
     return {
         "watch_s": xp.where(restart, xp.where(deadline > NEG_INF, now, NEG_INF), state.watch_s),
         "watch_deadline_s": xp.where(restart, deadline, state.watch_deadline_s),

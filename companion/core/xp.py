@@ -12,6 +12,7 @@ callers keep every branch finite (clip before ``sqrt``/``arccos``).
 from __future__ import annotations
 
 import math
+import operator
 from types import SimpleNamespace
 from typing import Any
 
@@ -32,20 +33,23 @@ def _array_clip(x: Any, lo: Any, hi: Any) -> np.ndarray:
     return np.minimum(np.maximum(x, lo), hi)
 
 
+def _maximum(a: float, b: float) -> float:
+    """``max(a, b)`` (the same choice, NaN included) at half its call cost: the builtin's
+    argument parsing is most of a scalar step's ~40 comparisons."""
+    return b if b > a else a
+
+
+def _minimum(a: float, b: float) -> float:
+    """``min(a, b)`` likewise."""
+    return b if b < a else a
+
+
 def _sign(x: float) -> float:
     return 1.0 if x > 0 else -1.0 if x < 0 else 0.0
 
 
-def _mod(x: float, m: float) -> float:
-    return x % m
-
-
 def _sinc(x: float) -> float:
     return 1.0 - x * x / 6.0 if abs(x) < 1e-4 else math.sin(x) / x
-
-
-def _asarray(x: Any) -> float:
-    return float(x)
 
 
 scalar = SimpleNamespace(
@@ -59,18 +63,18 @@ scalar = SimpleNamespace(
     abs=abs,
     exp=math.exp,
     hypot=math.hypot,
-    minimum=min,
-    maximum=max,
+    minimum=_minimum,
+    maximum=_maximum,
     where=_where,
     clip=_clip,
     sign=_sign,
-    mod=_mod,
+    mod=operator.mod,  # the C builtins, not Python wrappers: a call is most of their cost
     isfinite=math.isfinite,
     sinc=_sinc,  # sin(x) / x, unnormalised
-    asarray=_asarray,
+    asarray=float,
     logical_and=lambda a, b: a and b,
     logical_or=lambda a, b: a or b,
-    logical_not=lambda a: not a,
+    logical_not=operator.not_,
     all=bool,
     any=bool,
 )
