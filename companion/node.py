@@ -656,7 +656,7 @@ class Node:
             await self.ap.send_setpoint(forward, down, float(omega), left)
             sent_mono_s = time.monotonic()
             self.last_setpoint_mono_s = sent_mono_s
-            self.peers.publish(float(value), cfg.control.law, "fly", (x_now, y_now, pose.vx_m_s, pose.vy_m_s))
+            self.peers.publish(float(value), cfg.control.law, "fly", (x_now, y_now, pose.vx_m_s, pose.vy_m_s, w_nose))
             r = math.hypot(u.target_x_m - pose.x_m, u.target_y_m - pose.y_m)  # logged with the pose's age
             # The arrival test: the move since the last tick (carried to now) against the disc.
             x0, y0 = prev_xy if prev_xy is not None else (x_now, y_now)
@@ -709,7 +709,8 @@ class Node:
         yielding: bool = False,
     ) -> float:
         """The law's rate through the barrier filter (companion.core.cbf, the simulator's function),
-        against every member's said position carried to now along its said velocity.
+        against every member's said position carried to now along its said velocity, and its
+        said turn rate (a flying one's; the filter counts it in dh/dt).
 
         A member that flies is predicted along its velocity, with its age (older than the
         filter's ``stale_after_s`` it takes no share and the margin widens); one that arrived
@@ -730,12 +731,14 @@ class Node:
             flying = t.state == "fly"
             k = age if flying else 0.0
             vx, vy = (t.vx_m_s, t.vy_m_s) if flying else (0.0, 0.0)
-            rows.append((uid, t.x_m + vx * k, t.y_m + vy * k, vx, vy, flying, 0.0 if t.state == "arrived" else age))
+            rows.append(
+                (uid, t.x_m + vx * k, t.y_m + vy * k, vx, vy, flying, 0.0 if t.state == "arrived" else age, t.w_rad_s)
+            )
         if not rows:
             self.drop_back = cbf.DropBack.none(1)
             return omega
         cols = list(zip(*rows, strict=True))  # one (1, K) row per neighbour quantity
-        ox, oy, ovx, ovy, ages = (np.asarray(c, float)[None, :] for c in (*cols[1:5], cols[6]))
+        ox, oy, ovx, ovy, ages, turn = (np.asarray(c, float)[None, :] for c in (*cols[1:5], cols[6], cols[7]))
         coop = np.asarray(cols[5], bool)[None, :]
         w, active, infeasible, drop = cbf.filter_rate(
             np.array([omega]),
@@ -758,6 +761,7 @@ class Node:
             np.asarray(cols[0], int)[None, :],
             period_s,
             np.array([yielding]),
+            np.where(coop, turn, 0.0),
         )
         d = np.hypot(ox - x_m, oy - y_m)[0]
         nearest = int(np.argmin(d))
@@ -822,7 +826,7 @@ class Node:
         self.watchdog.armed = False
         p = self.pose()
         # where it now holds: an obstacle for whoever is still flying (companion.core.cbf)
-        self.peers.publish(0.0, self.o.cfg.control.law, "arrived", (p.x_m, p.y_m, 0.0, 0.0) if p else None)
+        self.peers.publish(0.0, self.o.cfg.control.law, "arrived", (p.x_m, p.y_m, 0.0, 0.0, 0.0) if p else None)
         await self.ap.action.hold()
         self.event("after the arrival: Hold commanded")
         if self.o.cfg.flight.land_on_arrival:

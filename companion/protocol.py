@@ -19,8 +19,9 @@ Body fields common to both payloads: ``v`` (2), ``team`` (the key table's finger
 unauthenticated), ``boot`` (random per process: tells a restarted or stale process from the
 live one), ``id``, ``seq``, ``t`` (wall-clock stamp, s). Peer messages add ``run`` (the run
 agreed at the start, "" before it), ``val``, ``law``, ``st`` and optionally ``ages`` and ``pv``
-(the sender's position and velocity at ``t``, world ENU ``[x_m, y_m, vx_m_s, vy_m_s]``: what
-collision avoidance needs of the traffic).
+(the sender's position, velocity and turn rate at ``t``, world ENU
+``[x_m, y_m, vx_m_s, vy_m_s, w_rad_s]``, w counter-clockwise positive: what collision avoidance
+needs of the traffic).
 
 Decoding checks everything and raises :class:`ProtocolError` with a short reason (counted by the
 receiver, never fatal). Whether a signature is good is :mod:`companion.auth`'s business.
@@ -98,9 +99,9 @@ class PeerValue:
     ages: dict[int, float] | None = None
     boot: str = ""  # the sender process's random id, fixed for its life
     run: str = ""  # the run agreed at the start ("" before it): another run's messages are refused
-    # Optional: the sender's position and velocity at stamp_s, world ENU (x_m, y_m, vx_m_s, vy_m_s)
-    # for the neighbours' collision avoidance (companion.core.cbf).
-    pv: tuple[float, float, float, float] | None = None
+    # Optional: the sender's position, velocity and yaw rate at stamp_s, world ENU
+    # (x_m, y_m, vx_m_s, vy_m_s, w_rad_s), for the neighbours' collision avoidance (companion.core.cbf).
+    pv: tuple[float, float, float, float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -243,22 +244,23 @@ def encode_peer(p: PeerValue, mission: str, sign: Signer | None = None, team: st
 
 MAX_POSITION_M = 1e5  # |x|, |y| of a plausible position in the mission frame
 MAX_SPEED_M_S = 100.0  # |v| of a plausible multicopter
+MAX_TURN_RAD_S = 20.0  # |w| likewise (PX4's MC_YAWRATE_MAX defaults to 200 deg/s, 3.5 rad/s)
 
 
-def _pv(o: dict) -> tuple[float, float, float, float] | None:
+def _pv(o: dict) -> tuple[float, float, float, float, float] | None:
     raw = o.get("pv")
     if raw is None:
         return None
-    if not isinstance(raw, list) or len(raw) != 4:
+    if not isinstance(raw, list) or len(raw) != 5:
         raise ProtocolError("schema")
     if any(isinstance(z, bool) or not isinstance(z, (int, float)) for z in raw):
         raise ProtocolError("schema")
     if not all(math.isfinite(z) for z in raw):
         raise ProtocolError("non_finite")
-    x, y, vx, vy = (float(z) for z in raw)
-    if max(abs(x), abs(y)) > MAX_POSITION_M or math.hypot(vx, vy) > MAX_SPEED_M_S:
+    x, y, vx, vy, w = (float(z) for z in raw)
+    if max(abs(x), abs(y)) > MAX_POSITION_M or math.hypot(vx, vy) > MAX_SPEED_M_S or abs(w) > MAX_TURN_RAD_S:
         raise ProtocolError("implausible")
-    return (x, y, vx, vy)
+    return (x, y, vx, vy, w)
 
 
 def _ages(o: dict) -> dict[int, float] | None:

@@ -693,6 +693,7 @@ def _safe_rate(
         idx,
         period_s,
         yielding,
+        plant.rate[idx],  # each one's turn as it says it: the nose's measured rate, as the companion says it
     )
     flying = cbf.DropBack(
         np.where(active, new.sign, 0.0), np.where(active, new.partner, -1), np.where(active, new.held_s, 0.0)
@@ -701,8 +702,11 @@ def _safe_rate(
 
 
 def failure_cause(reasons: list[str], spread_s: float | None, tolerance_s: float, ids: list[int]) -> str:
-    """One line: why the mission is not ok ('' when it is)."""
+    """One line: why the mission is not ok ('' when it is). The UAVs whose reason is their own
+    come first: of a team that stopped `not converging`, the one that kept raising the deadline
+    is the cause, the rest say "raised by its neighbours"."""
     bad = [(i, r) for i, r in zip(ids, reasons, strict=True) if r != "arrived"]
+    bad.sort(key=lambda b: b[1].endswith("raised by its neighbours"))  # stable: in id order otherwise
     if bad:
         head = "; ".join(f"UAV {i}: {r}" for i, r in bad[:3])
         return head + (f"; and {len(bad) - 3} more" if len(bad) > 3 else "")

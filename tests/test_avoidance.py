@@ -27,13 +27,15 @@ def fly(
     memory=True,
     yielding=None,
     track=None,
+    said_turns=True,
 ):
     """Unicycles steering to their goals through the filter; ``known(k, x, y, vx, vy)`` may
     replace what each sees of the others (x, y, vx, vy, age arrays, (N, N)). ``lag_s``: the yaw
     rate follows the command through a first-order lag (0: at once); ``memory``: the filter's
     drop-back state is kept from tick to tick (False: none given); ``yielding`` (N,): those with
     time to lose (the filter's argument); ``track``: a list each step's positions (N, 2) are
-    appended to. Returns the minimum separation, which arrived and the final positions."""
+    appended to; ``said_turns``: each sees the others' yaw rates (False: assumes them straight
+    on). Returns the minimum separation, which arrived and the final positions."""
     cfg = cfg or cbf.CbfConfig()
     start = np.asarray(start, float)
     x, y, th = start[:, 0].copy(), start[:, 1].copy(), start[:, 2].copy()
@@ -55,7 +57,27 @@ def fly(
             ox, oy, ovx, ovy, age = known(k, x, y, vx, vy, idx)
         yields = None if yielding is None else np.asarray(yielding, bool) & ~done
         omega, _, _, new = cbf.filter_rate(  # an arrived UAV hovers at its target: an obstacle
-            nominal, x, y, th, v, wbar, ox, oy, ovx, ovy, valid, ~done[idx], age, R_C, cfg, None, drop, idx, dt, yields
+            nominal,
+            x,
+            y,
+            th,
+            v,
+            wbar,
+            ox,
+            oy,
+            ovx,
+            ovy,
+            valid,
+            ~done[idx],
+            age,
+            R_C,
+            cfg,
+            None,
+            drop,
+            idx,
+            dt,
+            yields,
+            rate[idx] if said_turns else None,
         )
         drop = new if memory else None
         omega = np.where(done, 0.0, omega)
@@ -181,8 +203,11 @@ def test_abreast_on_a_lagged_turn_the_give_way_drops_back_and_crosses_behind(lag
         sep, done, _ = fly([(0, gap / 2, 0), (0, -gap / 2, 0)], [(12, -3), (12, 3)], 1.0, 1.0, t_s=40, lag_s=lag_s)
         assert done.all(), (lag_s, gap)
         assert sep >= 2 * R_C, (lag_s, gap, sep)
-    # the scenario is the deadlock: without the memory, at 0.1 s the pair is held abreast past its targets
-    _, done, pos = fly([(0, 0.75, 0), (0, -0.75, 0)], [(12, -3), (12, 3)], 1.0, 1.0, t_s=40, lag_s=0.1, memory=False)
+    # the scenario is the deadlock: without the memory (and the turns said), at 0.1 s the pair is
+    # held abreast past its targets
+    _, done, pos = fly(
+        [(0, 0.75, 0), (0, -0.75, 0)], [(12, -3), (12, 3)], 1.0, 1.0, t_s=40, lag_s=0.1, memory=False, said_turns=False
+    )
     assert not done.any() and (pos[:, 0] > 14.0).all(), pos
 
 
@@ -299,3 +324,26 @@ def test_arrivals_at_the_deadline_are_no_conflict() -> None:
     # past the deadline (late: a second lap) the whole range is back
     assert cbf.horizon(np.array([-0.2]), cfg)[0] == cfg.range_s
     assert cbf.horizon(np.array([5.0]), cfg)[0] == cfg.range_s
+
+
+def test_the_neighbours_said_turn_counts_and_abreast_only_where_it_tightens() -> None:
+    """A neighbour's turn rate moves its closest approach: turning towards our line tightens the
+    pair's constraint (b rises), turning away relaxes it. Abreast, only the tightening part counts:
+    the give-way's turn away is its drop-back, which ends, and the stand-on must not count on it."""
+
+    def b_of(other: tuple[float, float, float], turn: float) -> float:
+        ox, oy, heading = other
+        one = lambda z: np.array([[z]])  # noqa: E731 - a (1, 1) neighbour array
+        px, py, hj = one(ox), one(oy), one(heading)
+        _, _, abreast, _ = cbf._encounter(px, py, np.zeros((1, 1)), hj)
+        _, b, _ = cbf.constraints(
+            np.zeros(1), np.zeros(1), np.zeros(1), np.ones(1), px, py, np.cos(hj), np.sin(hj),
+            one(2 * R_C + 0.1), one(1.0), np.ones((1, 1), bool), cbf.CbfConfig(), None, one(turn), abreast,
+        )  # fmt: skip
+        return float(b[0, 0])
+
+    crossing = (3.0, 0.8, math.pi)  # 3 m ahead, 0.8 m to the left, coming the other way
+    assert b_of(crossing, 1.0) > b_of(crossing, 0.0) + 0.5 > b_of(crossing, -1.0) + 1.0  # its left: south, at us
+    abreast = (0.0, 1.05, 0.0)  # 1.05 m on our left, the same way
+    assert b_of(abreast, 1.0) == b_of(abreast, 0.0)  # turning away (north): not counted
+    assert b_of(abreast, -1.0) > b_of(abreast, 0.0) + 0.5  # turning towards us: counted

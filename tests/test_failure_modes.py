@@ -126,3 +126,15 @@ def test_a_deadline_that_keeps_receding_ends_the_flight_with_its_cause(tmp_path:
     assert "not converging" in s["cause"], s["cause"]
     last = max(float(r["t_flight_s"]) for log in tmp_path.glob("uav*.csv") for r in _rows(log))
     assert last < 60.0, last  # stopped by the monitor, not flown to t_max
+
+
+def test_the_one_line_cause_names_the_uav_that_raised_the_deadline_first() -> None:
+    """Of four UAVs stopped `not converging`, UAV 4's own epoch kept raising it: the summary's
+    line leads with UAV 4, not with the three that only followed their neighbours."""
+    from companion.core.law import receding_cause
+    from sitl.kinematic import failure_cause
+
+    theirs, own = receding_cause(14.0, 1.0, 15.0), receding_cause(14.0, 12.0, 15.0)
+    line = failure_cause([theirs, theirs, theirs, own], None, 0.1, [1, 2, 3, 4])
+    assert line.startswith(f"UAV 4: {own}; UAV 1: {theirs}"), line
+    assert line.endswith("; and 1 more"), line

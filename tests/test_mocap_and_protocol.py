@@ -89,15 +89,17 @@ def test_peer_and_mocap_payloads_round_trip_and_reject() -> None:
     assert reason(b"\x01" + nan) == "non_finite"
     assert reason(b"\x01" + nan.replace(b"NaN", b"Infinity")) == "non_finite"
     assert reason(good, k=protocol.key("m", "peer", 4)) == "sender_mismatch"
-    # the position and velocity for collision avoidance: four finite, plausible numbers
-    moving = protocol.PeerValue(3, 18, 1000.6, 1015.25, "robust", "fly", boot="b0", run="r1", pv=(1.5, -2.0, 0.9, 0.1))
+    # position, velocity and yaw rate for collision avoidance: five finite, plausible numbers
+    pv = (1.5, -2.0, 0.9, 0.1, -0.4)
+    moving = protocol.PeerValue(3, 18, 1000.6, 1015.25, "robust", "fly", boot="b0", run="r1", pv=pv)
     assert protocol.decode_peer(protocol.encode_peer(moving, "m"), k3)[0] == moving
-    assert reason({**good, "pv": [1.0, 2.0, 3.0]}) == "schema"
-    assert reason({**good, "pv": [1.0, 2.0, True, 0.0]}) == "schema"
+    assert reason({**good, "pv": [1.0, 2.0, 3.0, 0.0]}) == "schema"  # the yaw rate missing
+    assert reason({**good, "pv": [1.0, 2.0, True, 0.0, 0.0]}) == "schema"
     assert reason({**good, "pv": {"x": 1.0}}) == "schema"
-    assert reason({**good, "pv": [1.0, 2.0, 300.0, 0.0]}) == "implausible"
-    assert reason({**good, "pv": [1e7, 2.0, 0.0, 0.0]}) == "implausible"
-    inf = json.dumps({**good, "pv": [1.0, float("inf"), 0.0, 0.0]}).encode()
+    assert reason({**good, "pv": [1.0, 2.0, 300.0, 0.0, 0.0]}) == "implausible"
+    assert reason({**good, "pv": [1e7, 2.0, 0.0, 0.0, 0.0]}) == "implausible"
+    assert reason({**good, "pv": [1.0, 2.0, 0.0, 0.0, 25.0]}) == "implausible"  # 25 rad/s: no multicopter
+    inf = json.dumps({**good, "pv": [1.0, float("inf"), 0.0, 0.0, 0.0]}).encode()
     assert reason(b"\x01" + inf) == "non_finite"
     with pytest.raises(protocol.ProtocolError):
         protocol.id_from_key("companion/v1/m/peer/abc")

@@ -72,3 +72,16 @@ def test_with_time_to_lose_the_companion_swerves_wider(tmp_path: Path) -> None:
         n.peers.traffic = {2: Traffic(3.0, -1.5, 0.0, 1.0, now, 7, "fly", "b")}
         rates.append(n._avoid(0.0, 0.0, 0.0, 0.0, now, 10.0, 0.02, yielding))
     assert rates[0] < -0.1 and rates[1] < rates[0] - 0.1, rates  # right, behind it; wider when yielding
+
+
+def test_the_companion_counts_a_neighbours_said_turn(tmp_path: Path) -> None:
+    """UAV 2 crosses 3 m ahead from the right, flying north; turning left (west, towards UAV 1's
+    path) it is more of a conflict than flying straight on, turning right (east, away) less: UAV 1
+    swerves hardest in the first case, least in the last (the peer message's fifth number)."""
+    n = node(tmp_path)
+    now = time.time()
+    rates = []
+    for turn in (0.8, 0.0, -0.8):
+        n.peers.traffic = {2: Traffic(3.0, -1.5, 0.0, 1.0, now, 7, "fly", "b", turn)}
+        rates.append(n._avoid(0.0, 0.0, 0.0, 0.0, now, 10.0, 0.02))
+    assert rates[0] < rates[1] - 0.1 and rates[1] < rates[2] - 0.1, rates

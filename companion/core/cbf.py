@@ -69,6 +69,18 @@ the six-UAV crossing mission: its slowest UAV, pushed round in the middle by the
 ones, raised the deadline 0.03 s a tick for 2.5 s, and the deadline receded 18 s. It needs no
 message: each knows its own slack.
 
+The neighbour's turn: its said course rate omega_j enters dh/dt through a_j (the
+``2 t* <m, a_j>`` term, weighed like the own turn at least ``min_lookahead_s`` ahead, moved to
+the right-hand side), so a neighbour on its holding circle is seen turning round it, not flying
+straight off it across the others' paths. Except abreast: there only a turn that tightens the
+constraint counts. The give-way's turn away is its drop-back, which ends once it is behind; the
+stand-on, counting on it, turned in and the two closed when it ended (the tests' abreast pair on
+a 0.2 s lag: 0.79 m with the turn counted in full, 2 r_c or more with only the tightening part).
+Measured on the kinematic simulator, 32 disturbed crossing missions (6, 10, 20 UAVs and
+``sim3_crossing`` x 8 seeds): with straight-on neighbours assumed 25 arrived whole and 16 with
+no pair under 2 r_c; with the said turns 25 and 19, and crossing10 in its own condition at
+ratio 1.19 instead of 1.60.
+
 Limits: a constant-speed vehicle cannot stop, and the rate limit bounds what it can do; where
 the constraints cannot all be met (``infeasible``) there are two cases. Squeezed between
 neighbours on both sides (one pair's constraint asks for a turn left, another's for a turn
@@ -182,12 +194,17 @@ def constraints(
     valid: np.ndarray,
     cfg: CbfConfig,
     horizon_s: np.ndarray | None = None,
+    omega_j_rad_s: np.ndarray | None = None,
+    abreast: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The barrier constraints a omega_i >= b for each UAV (N) and neighbour slot (K).
 
     ``horizon_s`` (N,): how far ahead the pair's straight flight is looked at, at most
-    ``cfg.range_s`` (see :func:`horizon`). Returns ``a, b, h`` (N, K); a slot that does not
-    constrain has a = 0, b = -inf.
+    ``cfg.range_s`` (see :func:`horizon`). ``omega_j_rad_s`` (N, K): the neighbours' course
+    rates as they said them (None: all 0, straight on), counted in full except for ``abreast``
+    pairs, where only a turn that tightens the constraint counts (module docstring, "The
+    neighbour's turn"). Returns ``a, b, h`` (N, K); a slot that does not constrain has a = 0,
+    b = -inf.
     """
     x, y, th, v = (np.asarray(z, float)[:, None] for z in (x_m, y_m, theta_rad, speed_m_s))
     vx, vy = v * np.cos(th), v * np.sin(th)
@@ -207,6 +224,11 @@ def constraints(
     t_grad = np.maximum(t_star, cfg.min_lookahead_s)
     a = -2.0 * t_grad * (mx * nix + my * niy) * v
     b = -share * (2.0 * (mx * ux + my * uy) + cfg.gamma_per_s * h)
+    if omega_j_rad_s is not None:  # + 2 t <m, a_j>, a_j = omega_j v_j n_j, to the right-hand side
+        turn_j = -share * 2.0 * t_grad * omega_j_rad_s * (my * ovx_m_s - mx * ovy_m_s)
+        if abreast is not None:
+            turn_j = np.where(abreast, np.maximum(turn_j, 0.0), turn_j)
+        b = b + turn_j
     # no direction of its own (exactly head-on or exactly overtaking): turn right
     scale = 2.0 * t_grad * safety_m * v
     tie = np.abs(a) < TIE_TOL * scale
@@ -345,6 +367,7 @@ def filter_rate(
     ids: np.ndarray | None = None,
     period_s: float = 0.02,
     yielding: np.ndarray | None = None,
+    omega_j_rad_s: np.ndarray | None = None,
 ) -> Filtered:
     """The law's yaw rate, made safe. All neighbour arrays (N, K): positions and ENU velocities
     predicted to now, ``valid`` slots, ``cooperative`` (runs this filter now), ``age_s`` of the
@@ -353,7 +376,8 @@ def filter_rate(
     ``ids`` (N, K) the caller's id of the UAV in each slot (None: the slot's index), ``period_s``
     the time since the last call; ``yielding`` (N,) the UAVs with time to lose (the law's
     holding pattern: ``LawState.absorbing``), which keep ``cfg.yield_margin_m`` more from
-    cooperative neighbours (None: none).
+    cooperative neighbours (None: none); ``omega_j_rad_s`` (N, K) the neighbours' said course
+    rates, used for the cooperative ones (None: each assumed to fly straight on).
     Three stages: the pair constraints, the drop-back's nominal, the QP.
     """
     omega_nom = np.asarray(omega_nom, float)
@@ -369,8 +393,23 @@ def filter_rate(
     safety = np.where(stands_on(px, py, th_i, heading_j, coop, enc), 2.0 * disk_radius_m, safety)
     if yielding is not None:  # time to lose: a wider berth (module docstring, "Who swerves wide")
         safety = safety + np.where(np.asarray(yielding, bool)[:, None] & coop, cfg.yield_margin_m, 0.0)
+    turn_j = None if omega_j_rad_s is None else np.where(coop, omega_j_rad_s, 0.0)
     a, b, _ = constraints(
-        x_m, y_m, theta_rad, speed_m_s, ox_m, oy_m, ovx_m_s, ovy_m_s, safety, share, valid, cfg, horizon_s
+        x_m,
+        y_m,
+        theta_rad,
+        speed_m_s,
+        ox_m,
+        oy_m,
+        ovx_m_s,
+        ovy_m_s,
+        safety,
+        share,
+        valid,
+        cfg,
+        horizon_s,
+        turn_j,
+        abreast,
     )
     law = omega_nom
     state = DropBack.none(len(omega_nom))

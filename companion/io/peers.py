@@ -42,7 +42,7 @@ READY_CHECK_S = 0.1  # of a member's repeated ready messages, one per this is ve
 
 @dataclass(frozen=True)
 class Traffic:
-    """A member's position and velocity as it said them (world ENU, at ``stamp_s``, epoch)."""
+    """A member's position, velocity and turn as it said them (world ENU, at ``stamp_s``, epoch)."""
 
     x_m: float
     y_m: float
@@ -52,6 +52,7 @@ class Traffic:
     seq: int
     state: str  # "fly": it runs the same avoidance now; anything else: an obstacle that does not
     boot: str
+    w_rad_s: float = 0.0  # its yaw rate, counter-clockwise positive (0: said none, straight on)
 
 
 KEEPALIVE_S = 0.1  # a value that has not changed is said again this often; a change goes out at once
@@ -153,15 +154,17 @@ class PeerLink:
                 pass
             self.session = None
 
-    def publish(self, value: float, law: str, state: str, pv: tuple[float, float, float, float] | None = None) -> None:
+    def publish(
+        self, value: float, law: str, state: str, pv: tuple[float, float, float, float, float] | None = None
+    ) -> None:
         """Say ``value`` in ``state``: at once if it changed, else once per ``KEEPALIVE_S``.
 
         The robust law's value is the team deadline, an epoch that changes only when someone
         raises it: said at every tick it cost each receiver a signature check (0.1 ms here) and
         each sender a signature and a send for nothing (ten UAVs on two cores starved). What
         changes still goes out the same tick; the repeats keep the neighbours' timeouts and
-        the liveliness cross-check fed. ``pv`` (position and velocity now, world ENU) rides
-        along: at 10 Hz, carried along its velocity by the receiver, it is within millimetres.
+        the liveliness cross-check fed. ``pv`` (position, velocity and yaw rate now, world
+        ENU) rides along: at 10 Hz, carried along its velocity by the receiver, it is within millimetres.
         """
         now_mono_s = time.monotonic()
         said = (float(value), law, state)
@@ -293,7 +296,8 @@ class PeerLink:
             seen = self.traffic.get(sender)
             newer = msg.seq > seen.seq if seen is not None and msg.boot == seen.boot else True
             if seen is None or (newer and msg.stamp_s > seen.stamp_s):
-                self.traffic[sender] = Traffic(*msg.pv, msg.stamp_s, msg.seq, msg.state, msg.boot)
+                x, y, vx, vy, w = msg.pv
+                self.traffic[sender] = Traffic(x, y, vx, vy, msg.stamp_s, msg.seq, msg.state, msg.boot, w)
         elif sender in self.traffic and self.traffic[sender].state != msg.state:  # e.g. withdrew: no longer avoids
             self.traffic[sender] = replace(self.traffic[sender], state=msg.state)
         if msg.state == "withdrawn":
