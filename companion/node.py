@@ -761,7 +761,7 @@ class Node:
             np.asarray(cols[0], int)[None, :],
             period_s,
             np.array([yielding]),
-            np.where(coop, turn, 0.0),
+            turn,  # the filter counts a cooperative one's only
         )
         d = np.hypot(ox - x_m, oy - y_m)[0]
         nearest = int(np.argmin(d))

@@ -69,7 +69,8 @@ the six-UAV crossing mission: its slowest UAV, pushed round in the middle by the
 ones, raised the deadline 0.03 s a tick for 2.5 s, and the deadline receded 18 s. It needs no
 message: each knows its own slack.
 
-The neighbour's turn: its said course rate omega_j enters dh/dt through a_j (the
+The neighbour's turn: its said turn rate omega_j (the companion says its yaw rate, measured
+where the autopilot reports it: its course rate in a steady turn) enters dh/dt through a_j (the
 ``2 t* <m, a_j>`` term, weighed like the own turn at least ``min_lookahead_s`` ahead, moved to
 the right-hand side), so a neighbour on its holding circle is seen turning round it, not flying
 straight off it across the others' paths. Except abreast: there only a turn that tightens the
