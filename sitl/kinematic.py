@@ -28,7 +28,7 @@ import numpy as np
 from companion.config import MissionConfig, cbf_config, ident_config, law_config, velocity_ident_config
 from companion.core import avoidance, cbf, consensus, ident, velocity_ident
 from companion.core.dubins import heading_to_target, path_length
-from companion.core.law import LawState, Obs, receding_cause, step
+from companion.core.law import BY_NEIGHBOURS, LawState, Obs, receding_cause, step
 from companion.core.metrics import close_pairs, lower_bound, spread
 from companion.core.setpoint import body_to_world, shape
 from companion.report import flags
@@ -706,7 +706,7 @@ def failure_cause(reasons: list[str], spread_s: float | None, tolerance_s: float
     come first: of a team that stopped `not converging`, the one that kept raising the deadline
     is the cause, the rest say "raised by its neighbours"."""
     bad = [(i, r) for i, r in zip(ids, reasons, strict=True) if r != "arrived"]
-    bad.sort(key=lambda b: b[1].endswith("raised by its neighbours"))  # stable: in id order otherwise
+    bad.sort(key=lambda b: b[1].endswith(BY_NEIGHBOURS))  # stable: in id order otherwise
     if bad:
         head = "; ".join(f"UAV {i}: {r}" for i, r in bad[:3])
         return head + (f"; and {len(bad) - 3} more" if len(bad) > 3 else "")

@@ -171,15 +171,15 @@ def bearing_for_length(
     """
     xp = xp or namespace(r_m, length_m, rho_m)
     if xp is scalar:  # the clamped ends (below) first, without the rest: most of a flight's ticks
-        l_pi = length_behind(r_m, rho_m, xp) if l_pi_m is None else l_pi_m
-        if length_m <= r_m or length_m >= l_pi:
+        l_pi_m = length_behind(r_m, rho_m, xp) if l_pi_m is None else l_pi_m  # (kept for below)
+        if length_m <= r_m or length_m >= l_pi_m:
             return 0.0 if length_m <= r_m else PI
     elif np.size(r_m) * np.size(length_m) * np.size(rho_m) <= PER_ELEMENT_MAX:
         return _per_element(bearing_for_length, r_m, length_m, rho_m, guess_rad, tol_m, l_pi_m)
     r = xp.asarray(r_m)
     target = xp.asarray(length_m)
     rho = xp.asarray(rho_m)
-    l_pi = length_behind(r, rho) if l_pi_m is None else l_pi_m
+    l_pi = length_behind(r, rho, xp) if l_pi_m is None else l_pi_m
     near = r < 2.0 * rho
     pb = xp.where(near, xp.arcsin(xp.clip(r / (2.0 * rho), 0.0, 1.0)), HALF_PI)
     gap_lo = xp.where(near, 2.0 * rho * pb, l_pi)

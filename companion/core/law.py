@@ -644,10 +644,15 @@ def hold_value(obs: Obs, state: LawState, cfg: LawConfig, resume_s: float) -> tu
     return deadline, new
 
 
+BY_NEIGHBOURS = "raised by its neighbours"  # how a receding_cause ends when the cause is elsewhere
+
+
 def receding_cause(receding_s: float, receding_own_s: float, window_s: float) -> str:
     """The one-line reason of a UAV whose monitor fired (``LawState.receding_s`` > 0)."""
-    who = "its own epoch (it cannot make the deadline)" if receding_own_s > 0.5 * receding_s else "its neighbours"
-    return f"not converging: the team deadline receded {receding_s:.1f} s in {window_s:g} s, raised by {who}"
+    who = (
+        "raised by its own epoch (it cannot make the deadline)" if receding_own_s > 0.5 * receding_s else BY_NEIGHBOURS
+    )
+    return f"not converging: the team deadline receded {receding_s:.1f} s in {window_s:g} s, {who}"
 
 
 LAWS = {"paper": paper_step, "robust": robust_step}
