@@ -192,6 +192,7 @@ class Node:
         self.mocap = None
         self.stop_signal: str | None = None
         self.box = cfg.arena_box()  # leaving it is a failure: Hold
+        self.walls = law_config(cfg).walls_m if self.box is not None else None  # the filter keeps clear of them
 
     # ---- bookkeeping ----------------------------------------------------------------------
 
@@ -734,12 +735,12 @@ class Node:
             rows.append(
                 (uid, t.x_m + vx * k, t.y_m + vy * k, vx, vy, flying, 0.0 if t.state == "arrived" else age, t.w_rad_s)
             )
-        if not rows:
+        if not rows and self.walls is None:
             self.drop_back = cbf.DropBack.none(1)
             return omega
-        cols = list(zip(*rows, strict=True))  # one (1, K) row per neighbour quantity
-        ox, oy, ovx, ovy, ages, turn = (np.asarray(c, float)[None, :] for c in (*cols[1:5], cols[6], cols[7]))
-        coop = np.asarray(cols[5], bool)[None, :]
+        cols = list(zip(*rows, strict=True)) if rows else [()] * 8  # one (1, K) row per neighbour quantity
+        ox, oy, ovx, ovy, ages, turn = (np.asarray(c, float).reshape(1, -1) for c in (*cols[1:5], cols[6], cols[7]))
+        coop = np.asarray(cols[5], bool).reshape(1, -1)
         w, active, infeasible, drop = cbf.filter_rate(
             np.array([omega]),
             np.array([x_m]),
@@ -758,13 +759,14 @@ class Node:
             self.ccfg,
             cbf.horizon(np.array([to_deadline_s]), self.ccfg),
             self.drop_back,
-            np.asarray(cols[0], int)[None, :],
+            np.asarray(cols[0], int).reshape(1, -1),
             period_s,
             np.array([yielding]),
             turn,  # the filter counts a cooperative one's only
+            self.walls,
         )
         d = np.hypot(ox - x_m, oy - y_m)[0]
-        nearest = int(np.argmin(d))
+        nearest_text = f"nearest UAV {rows[int(np.argmin(d))][0]} at {d.min():.2f} m" if rows else "no UAV near"
         if drop.sign[0] != 0.0 and drop.partner[0] != self.drop_back.partner[0]:
             self.event(
                 f"avoidance: dropping back behind UAV {int(drop.partner[0])},"
@@ -777,11 +779,11 @@ class Node:
             if self.avoiding_since is None:
                 self.avoiding_since = now_s
                 self.event(
-                    f"avoidance: steering clear (nearest UAV {rows[nearest][0]} at {d[nearest]:.2f} m)"
+                    f"avoidance: steering clear ({nearest_text})"
                     + (", no rate meets every constraint" if bool(infeasible[0]) else "")
                 )
         elif self.avoiding_since is not None:
-            self.event(f"avoidance: clear after {now_s - self.avoiding_since:.2f} s (nearest at {d[nearest]:.2f} m)")
+            self.event(f"avoidance: clear after {now_s - self.avoiding_since:.2f} s ({nearest_text})")
             self.avoiding_since = None
         return float(w[0])
 

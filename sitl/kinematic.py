@@ -252,6 +252,7 @@ def run(
                     drop,
                     hold_s,
                     np.broadcast_to(new_state.absorbing, (n,)),
+                    lcfg.walls_m if box is not None else None,
                 )
             if av.enabled:  # the law's model of the vehicle follows the rate that was sent
                 new_state = replace(new_state, omega_cmd=omega)
@@ -663,12 +664,14 @@ def _safe_rate(
     drop: cbf.DropBack,
     period_s: float,
     yielding: np.ndarray,
+    walls_m: tuple[float, float, float, float] | None,
 ) -> tuple[np.ndarray, cbf.DropBack]:
     """The law's rates through the barrier filter, every UAV seeing the others within reach.
     ``drop``: the filter's drop-back state, returned for the next tick (none where not flying);
-    ``period_s`` the time since the last tick; ``yielding``: the UAVs the law has losing time."""
+    ``period_s`` the time since the last tick; ``yielding``: the UAVs the law has losing time;
+    ``walls_m``: the arena (None: none), whose walls the filter keeps clear of too."""
     i, j, _ = close_pairs(xm, ym, reach_m)
-    if i.size == 0:
+    if i.size == 0 and walls_m is None:
         return omega, cbf.DropBack.none(len(xm))
     idx, valid = cbf.slots(len(xm), i, j)
     vx, vy = plant.v1, plant.v2
@@ -694,6 +697,7 @@ def _safe_rate(
         period_s,
         yielding,
         plant.rate[idx],  # each one's turn as it says it: the nose's measured rate, as the companion says it
+        walls_m,
     )
     flying = cbf.DropBack(
         np.where(active, new.sign, 0.0), np.where(active, new.partner, -1), np.where(active, new.held_s, 0.0)

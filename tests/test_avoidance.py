@@ -347,3 +347,48 @@ def test_the_neighbours_said_turn_counts_and_abreast_only_where_it_tightens() ->
     abreast = (0.0, 1.05, 0.0)  # 1.05 m on our left, the same way
     assert b_of(abreast, 1.0) == b_of(abreast, 0.0)  # turning away (north): not counted
     assert b_of(abreast, -1.0) > b_of(abreast, 0.0) + 0.5  # turning towards us: counted
+
+
+def _by_the_wall(walls, lag_s: float, starts, goals, t_s: float = 10.0) -> tuple[float, float]:
+    """UAVs at 1 m/s (wbar 1.5 rad/s) steering at their goals through the filter with ``walls``
+    (None: none) and a yaw-rate lag: (the largest x any reached, the pair's closest distance)."""
+    v, wbar, dt = 1.0, 1.5, 0.01
+    start = np.asarray(starts, float)
+    x, y, th = start[:, 0].copy(), start[:, 1].copy(), start[:, 2].copy()
+    goal = np.asarray(goals, float)
+    n = len(x)
+    idx, valid = cbf.slots(n, *np.triu_indices(n, 1))
+    rate = np.zeros(n)
+    far, closest = -math.inf, math.inf
+    for _ in range(int(t_s / dt)):
+        aim = np.arctan2(goal[:, 1] - y, goal[:, 0] - x)
+        nominal = np.clip(3.0 * ((aim - th + math.pi) % (2 * math.pi) - math.pi), -wbar, wbar)
+        vx, vy = v * np.cos(th), v * np.sin(th)
+        omega, _, _, _ = cbf.filter_rate(
+            nominal, x, y, th, np.full(n, v), np.full(n, wbar), x[idx], y[idx], vx[idx], vy[idx], valid,
+            np.ones(idx.shape, bool), np.zeros(idx.shape), R_C, cbf.CbfConfig(), walls_m=walls,
+        )  # fmt: skip
+        rate = rate + (omega - rate) * (dt / lag_s if lag_s > 0 else 1.0)
+        th = th + rate * dt
+        x, y = x + v * np.cos(th) * dt, y + v * np.sin(th) * dt
+        far = max(far, float(x.max()))
+        if n > 1:
+            closest = min(closest, float(np.hypot(x[0] - x[1], y[0] - y[1])))
+    return far, closest
+
+
+def test_the_arenas_walls_are_kept_clear_like_neighbours() -> None:
+    """Each wall (here x = 5) is the UAV's mirror image, a neighbour flying its reflected
+    velocity: the filter keeps half the safety distance from it, through a 0.2 s lag. A UAV
+    steering at a goal beyond the wall stops short of it (without the walls it leaves). Two
+    meeting head-on along the wall, 0.7 m inside it, are squeezed between the wall and each
+    other: the wall comes first, they turn away from it and still pass 2 r_c apart (the
+    roundabout's turn right took one out to x = 6.1 m)."""
+    walls = (-10.0, 5.0, -10.0, 10.0)
+    alone = ([[1.0, 0.0, 0.0]], [[9.0, 0.0]])
+    head_on = ([[4.0, -4.0, 0.5 * math.pi], [3.6, 5.0, -0.5 * math.pi]], [[4.0, 9.0], [3.6, -9.0]])
+    assert _by_the_wall(None, 0.2, *alone)[0] > 5.0  # the premise: without the walls it leaves
+    for lag_s in (0.0, 0.2):
+        assert _by_the_wall(walls, lag_s, *alone)[0] < 5.0 - R_C, lag_s
+        far, closest = _by_the_wall(walls, lag_s, *head_on)
+        assert far < 5.0 - 0.5 * R_C and closest >= 2 * R_C, (lag_s, far, closest)

@@ -93,3 +93,59 @@ def test_the_first_deadline_is_priced_on_the_measured_coast_not_the_belief() -> 
     assert believed > unicycle + 0.5, believed  # the belief's 0.6 s coast, straight on: a longer path
     assert measured == believed
     assert w0 == w1 == w2  # the steering is the belief's
+
+
+def _fly_early(cfg: LawConfig, early_s: float, t_max_s: float) -> tuple[np.ndarray, np.ndarray, float | None]:
+    """A UAV 12 m west of its target at 1 m/s (wbar 2 rad/s, rho 0.5 m), heading at it, told a
+    team deadline ``early_s`` later than it could make: its track (x, y every tick) and its entry."""
+    x, y, th, w_act, t = -12.0, 0.0, 0.0, 0.0, 0.0
+    v, wbar = 1.0, 2.0
+    deadline = EPOCH + 12.0 / v + early_s
+    st, xs, ys, entry = LawState(), [], [], None
+    while t < t_max_s and entry is None:
+        w, _, st, counts = step(Obs(x, y, th, 0.0, 0.0, v, wbar, EPOCH + t, LAG_S, 0.0), deadline, st, cfg)
+        xs.append(x)
+        ys.append(y)
+        for _ in range(20):
+            x, y, th, w_act = propagate(x, y, th, v * 0.001, w, w_act, 0.001, LAG_S)
+            t += 0.001
+            if counts and math.hypot(x, y) <= R_M:
+                entry = EPOCH + t - deadline
+                break
+    return np.asarray(xs), np.asarray(ys), entry
+
+
+def test_an_early_uav_spirals_in_losing_time_on_the_way_not_only_on_its_circle() -> None:
+    """20 s early, 12 m out: it opens its bearing up to ``approach_bearing_rad`` on the way (its
+    range to the target still falls: a spiral in), so it reaches its holding circle (2.5 rho) with
+    part of its slack lost; with the cap at 0 it flies straight at the target and holds there
+    for all of it. Either way it arrives on time."""
+    spiral = LawConfig(dt_s=0.02, yaw_lag_s=LAG_S, arrival_radius_m=R_M)
+    straight = LawConfig(dt_s=0.02, yaw_lag_s=LAG_S, arrival_radius_m=R_M, approach_bearing_rad=0.0)
+    hold_zone_m = (spiral.loiter_radius_rho + 1.0) * 0.5
+
+    def reached_circle_s(xs: np.ndarray, ys: np.ndarray) -> float:
+        return float(np.argmax(np.hypot(xs, ys) <= hold_zone_m)) * spiral.dt_s
+
+    xs, ys, entry = _fly_early(spiral, 20.0, 60.0)
+    r = np.hypot(xs, ys)
+    assert entry is not None and abs(entry) < 0.02, entry
+    assert np.all(np.diff(r[r > hold_zone_m]) <= 1e-3), "the approach never flies away from the target"
+    xs0, ys0, entry0 = _fly_early(straight, 20.0, 60.0)
+    assert entry0 is not None and abs(entry0) < 0.02, entry0
+    assert reached_circle_s(xs0, ys0) < 12.0  # straight in, then 20 s on its circle
+    assert reached_circle_s(xs, ys) > 20.0, reached_circle_s(xs, ys)  # most of the slack lost on the way
+
+
+def test_the_approach_spiral_stays_inside_the_arena() -> None:
+    """The same UAV in a corridor 3 m either side of its line: spiralling freely it would sweep
+    out past 4 m; within 2 rho + 1 rho of a wall its opened bearing shrinks to nothing (it turns
+    to its target, inside) and it never crosses the wall."""
+    free = LawConfig(dt_s=0.02, yaw_lag_s=LAG_S, arrival_radius_m=R_M)
+    walled = LawConfig(dt_s=0.02, yaw_lag_s=LAG_S, arrival_radius_m=R_M, walls_m=(-15.0, 3.0, -3.0, 3.0))
+    _, ys_free, _ = _fly_early(free, 20.0, 60.0)
+    xs, ys, entry = _fly_early(walled, 20.0, 60.0)
+    assert np.max(np.abs(ys_free)) > 4.0, np.max(np.abs(ys_free))  # the premise: the free spiral leaves the corridor
+    assert np.max(np.abs(ys)) < 3.0 - 0.5, np.max(np.abs(ys))  # at least a turn radius inside the wall
+    assert np.min(xs) >= -15.0 and np.max(xs) <= 3.0
+    assert entry is not None and abs(entry) < 0.02, entry

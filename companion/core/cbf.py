@@ -82,6 +82,12 @@ Measured on the kinematic simulator, 32 disturbed crossing missions (6, 10, 20 U
 no pair under 2 r_c; with the said turns 25 and 19, and crossing10 in its own condition at
 ratio 1.19 instead of 1.60.
 
+The arena's walls (``walls_m``): each is the UAV's mirror image, a neighbour that takes no share
+and flies the UAV's reflected velocity (:func:`mirrors`), so the same barrier keeps half the
+safety distance from the wall; where no rate meets every constraint the wall comes first
+(:func:`solve`). The law keeps its approach off the walls; the filter's swerves must not undo
+that (it pushed two UAVs the approach had brought along a wall out of the arena, crossing20).
+
 Limits: a constant-speed vehicle cannot stop, and the rate limit bounds what it can do; where
 the constraints cannot all be met (``infeasible``) there are two cases. Squeezed between
 neighbours on both sides (one pair's constraint asks for a turn left, another's for a turn
@@ -239,14 +245,19 @@ def constraints(
     return np.where(on, a, 0.0), np.where(on, b, -np.inf), np.where(on, h, np.inf)
 
 
-def solve(omega_nom: np.ndarray, a: np.ndarray, b: np.ndarray, wbar: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def solve(
+    omega_nom: np.ndarray, a: np.ndarray, b: np.ndarray, wbar: np.ndarray, wall: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
     """The rate closest to ``omega_nom`` with a omega >= b for every slot and |omega| <= wbar.
 
     Exact for this one-dimensional QP: the feasible set is an interval. Where it is empty
     (``infeasible``), one of two cases (module docstring, "Limits"): squeezed, the constraints
     themselves conflict (one neighbour needs a turn left, another a turn right): right at full
     rate, the roundabout; otherwise only the rate limit is short: the rate limit that violates
-    the constraints least (right on a tie). Returns ``(omega, infeasible)``.
+    the constraints least (right on a tie). Either way a wall (``wall`` (N, K): the slots that
+    are the arena's walls) comes first: where the full turn right breaks a wall constraint that
+    the full turn left breaks less, the turn is left (squeezed between a wall and a head-on
+    neighbour, the roundabout flew out of the arena). Returns ``(omega, infeasible)``.
     """
     wbar = np.asarray(wbar, float)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -265,6 +276,11 @@ def solve(omega_nom: np.ndarray, a: np.ndarray, b: np.ndarray, wbar: np.ndarray)
 
     left, right = worst(wbar), worst(-wbar)
     fallback = np.where(squeezed | (left <= right), -wbar, wbar)
+    if wall is not None:
+        on_wall = lambda w: np.where(wall & np.isfinite(b), a * w[:, None] - b, np.inf).min(axis=1)  # noqa: E731
+        w_left, w_right = on_wall(wbar), on_wall(-wbar)
+        fallback = np.where((w_right < 0.0) & (w_left > w_right), wbar, fallback)
+        fallback = np.where((w_left < 0.0) & (w_right > w_left), -wbar, fallback)
     return np.where(ok, clipped, fallback), ~ok
 
 
@@ -369,6 +385,7 @@ def filter_rate(
     period_s: float = 0.02,
     yielding: np.ndarray | None = None,
     omega_j_rad_s: np.ndarray | None = None,
+    walls_m: tuple[float, float, float, float] | None = None,
 ) -> Filtered:
     """The law's yaw rate, made safe. All neighbour arrays (N, K): positions and ENU velocities
     predicted to now, ``valid`` slots, ``cooperative`` (runs this filter now), ``age_s`` of the
@@ -378,9 +395,23 @@ def filter_rate(
     the time since the last call; ``yielding`` (N,) the UAVs with time to lose (the law's
     holding pattern: ``LawState.absorbing``), which keep ``cfg.yield_margin_m`` more from
     cooperative neighbours (None: none); ``omega_j_rad_s`` (N, K) the neighbours' said course
-    rates, used for the cooperative ones (None: each assumed to fly straight on).
+    rates, used for the cooperative ones (None: each assumed to fly straight on); ``walls_m``
+    the arena (x min, x max, y min, y max; None: none), each wall a neighbour (:func:`mirrors`).
     Three stages: the pair constraints, the drop-back's nominal, the QP.
     """
+    wall = None
+    if walls_m is not None:  # four more slots: the walls' images, obstacles that take no share
+        n, k = len(np.atleast_1d(x_m)), np.shape(ox_m)[1]
+        wx, wy, wvx, wvy, w_valid = mirrors(x_m, y_m, theta_rad, speed_m_s, walls_m)
+        cat = lambda a, b: np.concatenate([np.broadcast_to(a, (n, k)), b], axis=1)  # noqa: E731
+        ox_m, oy_m, ovx_m_s, ovy_m_s, valid = (
+            cat(a, b) for a, b in zip((ox_m, oy_m, ovx_m_s, ovy_m_s, valid), (wx, wy, wvx, wvy, w_valid), strict=True)
+        )
+        cooperative, age_s = cat(cooperative, np.zeros((n, 4), bool)), cat(age_s, np.zeros((n, 4)))
+        ids = cat(np.broadcast_to(np.arange(k), (n, k)) if ids is None else ids, np.full((n, 4), -1))
+        omega_j_rad_s = None if omega_j_rad_s is None else cat(omega_j_rad_s, np.zeros((n, 4)))
+        wall = np.zeros((n, k + 4), bool)
+        wall[:, k:] = True
     omega_nom = np.asarray(omega_nom, float)
     th_i = np.asarray(theta_rad, float)[:, None]
     heading_j = np.arctan2(ovy_m_s, ovx_m_s)
@@ -432,8 +463,34 @@ def filter_rate(
             cfg,
             period_s,
         )
-    omega, infeasible = solve(omega_nom, a, b, wbar_rad_s)
+    omega, infeasible = solve(omega_nom, a, b, wbar_rad_s, wall)
     return Filtered(omega, np.abs(omega - law) > 1e-9, infeasible, state)
+
+
+def mirrors(
+    x_m: np.ndarray, y_m: np.ndarray, theta_rad: np.ndarray, speed_m_s: np.ndarray, walls_m: tuple
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Each UAV's mirror images in the arena's four walls (x min, x max, y min, y max), as four
+    neighbour slots: ``(x, y, vx, vy, valid)``, (N, 4); an infinite wall gives no image.
+
+    An image flies the UAV's reflected velocity, so the pair's miss distance is twice the UAV's
+    distance to the wall: the barrier that keeps 2 r_c + margin from a neighbour keeps half that
+    from the wall, with the same horizon, right of way and limits. The image takes no share (it
+    is not cooperative: the UAV keeps the whole constraint). Without it the filter, which knows
+    only neighbours, pushed two UAVs out of the arena where the law's approach had brought them
+    along a wall (crossing20).
+    """
+    x, y = np.asarray(x_m, float), np.asarray(y_m, float)
+    ones = np.ones(x.shape[0])
+    vx = np.asarray(speed_m_s, float) * np.cos(theta_rad) * ones
+    vy = np.asarray(speed_m_s, float) * np.sin(theta_rad) * ones
+    x_lo, x_hi, y_lo, y_hi = walls_m
+    wx = np.stack([2.0 * x_lo - x, 2.0 * x_hi - x, x, x], axis=1)
+    wy = np.stack([y, y, 2.0 * y_lo - y, 2.0 * y_hi - y], axis=1)
+    valid = np.isfinite(wx) & np.isfinite(wy)
+    wvx = np.stack([-vx, -vx, vx, vx], axis=1)
+    wvy = np.stack([vy, vy, -vy, -vy], axis=1)
+    return np.where(valid, wx, 0.0), np.where(valid, wy, 0.0), wvx, wvy, valid
 
 
 def slots(n: int, i: np.ndarray, j: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
