@@ -766,7 +766,7 @@ class Node:
             self.walls,
         )
         d = np.hypot(ox - x_m, oy - y_m)[0]
-        nearest_text = f"nearest UAV {rows[int(np.argmin(d))][0]} at {d.min():.2f} m" if rows else "no UAV near"
+        nearest_text = f"nearest UAV {rows[int(np.argmin(d))][0]} at {d.min():.2f} m" if rows else "the arena's wall"
         if drop.sign[0] != 0.0 and drop.partner[0] != self.drop_back.partner[0]:
             self.event(
                 f"avoidance: dropping back behind UAV {int(drop.partner[0])},"
