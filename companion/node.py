@@ -192,7 +192,7 @@ class Node:
         self.mocap = None
         self.stop_signal: str | None = None
         self.box = cfg.arena_box()  # leaving it is a failure: Hold
-        self.walls = law_config(cfg).walls_m if self.box is not None else None  # the filter keeps clear of them
+        self.walls = None if self.box is None else self.box.walls_m  # the filter keeps clear of them
 
     # ---- bookkeeping ----------------------------------------------------------------------
 

@@ -252,7 +252,7 @@ def run(
                     drop,
                     hold_s,
                     np.broadcast_to(new_state.absorbing, (n,)),
-                    lcfg.walls_m if box is not None else None,
+                    None if box is None else box.walls_m,
                 )
             if av.enabled:  # the law's model of the vehicle follows the rate that was sent
                 new_state = replace(new_state, omega_cmd=omega)

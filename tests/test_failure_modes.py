@@ -91,9 +91,8 @@ def test_the_team_deadline_does_not_ratchet_on_a_noisy_own_epoch(tmp_path: Path)
 
 def test_an_early_uav_with_a_far_deadline_holds_near_its_target_not_away(tmp_path: Path) -> None:
     """A fast UAV 3 m from its target and a slow one 12 m from its own (a deadline ~60 s out):
-    the fast one loses 55 s spiralling in and on a holding circle near its target, never
-    farther from it than it started, inside the arena, and both arrive together (the paper's
-    p_d saturates at pi: straight away from the target)."""
+    the fast one loses 55 s on a holding circle near its target, inside the arena, and both
+    arrive together (the paper's p_d saturates at pi: straight away from the target)."""
     fast = "id = 1\nx_m = 0.0\ny_m = 0.0\ntheta_rad = 0.0\nspeed_m_s = 1.0\nmax_yaw_rate_rad_s = 2.0\n"
     fast += "target_x_m = 3.0\ntarget_y_m = 0.0\n"
     slow = "id = 2\nx_m = 0.0\ny_m = 6.0\ntheta_rad = 0.0\nspeed_m_s = 0.2\nmax_yaw_rate_rad_s = 1.0\n"
@@ -104,11 +103,9 @@ def test_an_early_uav_with_a_far_deadline_holds_near_its_target_not_away(tmp_pat
     assert s["arrived"] == 2 and s["left_arena"] == 0 and s["spread_s"] <= 0.05, (s["spread_s"], s["cause"])
     assert s["t_first_s"] > 50.0  # the slow one's time: the fast one waited
     rows = _rows(tmp_path / "uav1.csv")
-    ranges = [(float(r["t_flight_s"]), math.hypot(float(r["x_m"]) - 3.0, float(r["y_m"]))) for r in rows if r["x_m"]]
-    assert max(d for _, d in ranges) <= 3.0 + 0.05  # it closes in from its start, never away
-    far = max(d for t, d in ranges if t > 6.0)
+    far = max(math.hypot(float(r["x_m"]) - 3.0, float(r["y_m"])) for r in rows if float(r["t_flight_s"]) > 3.0)
     rho = 1.0 / 2.0
-    assert far <= (cfg.control.loiter_radius_rho + 1.0) * rho, far  # then on its holding circle
+    assert far <= (cfg.control.loiter_radius_rho + 1.0) * rho, far  # on its holding circle, not away
     paper = tmp_path / "paper"  # the paper's law, no arena: it flies 30 m away and misses the deadline
     run(load(tmp_path / "m.toml", [*sets, "control.law=paper", "arena.enabled=false"]), record=False, logs_dir=paper)
     away = max(math.hypot(float(r["x_m"]) - 3.0, float(r["y_m"])) for r in _rows(paper / "uav1.csv"))

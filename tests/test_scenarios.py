@@ -157,9 +157,8 @@ def test_a_companion_whose_loop_ticks_slower_than_configured_still_arrives(name:
 def test_the_simulator_flies_each_setpoint_after_its_latency() -> None:
     """``plant.loop_latency_s``: a tick's setpoint reaches the plant 0..latency after the pose
     it was computed from (per UAV), never after the next tick. The plant's yaw rate (no lag
-    here) is the command in force: it changes only at a tick plus at most the latency. Two
-    seconds: the early UAV's first second is a full-rate turn into its approach (one rate)."""
-    sets = ["plant.yaw_rate_lag_s=0", "plant.velocity_lag_s=0", "sim.t_max_s=2", "control.rate_hz=10"]
+    here) is the command in force: it changes only at a tick plus at most the latency."""
+    sets = ["plant.yaw_rate_lag_s=0", "plant.velocity_lag_s=0", "sim.t_max_s=1", "control.rate_hz=10"]
     ref = run(load(CONFIGS / "table1_set2.toml", sets), record=True, max_samples=1000).history.arrays()
     late = run(load(CONFIGS / "table1_set2.toml", [*sets, "plant.loop_latency_s=0.05"]), record=True, max_samples=1000)
     h = late.history.arrays()

@@ -32,15 +32,7 @@ def law_config(cfg: MissionConfig) -> LawConfig:
         yaw_lag_s=cfg.vehicle.prior_lag_s(),
         settle_s=cfg.consensus_time_s(),
         arrival_radius_m=cfg.mission.arrival_radius_m,
-        walls_m=_walls(cfg),
     )
-
-
-def _walls(cfg: MissionConfig) -> tuple[float, float, float, float]:
-    """The arena's horizontal bounds the law keeps its approach inside (unbounded: no arena)."""
-    box = cfg.arena_box()
-    inf = float("inf")
-    return (-inf, inf, -inf, inf) if box is None else (box.x_min_m, box.x_max_m, box.y_min_m, box.y_max_m)
 
 
 def cbf_config(cfg: MissionConfig) -> CbfConfig:

@@ -273,6 +273,11 @@ class Box:
         inside = (self.x_min_m <= x_m) & (x_m <= self.x_max_m) & (self.y_min_m <= y_m) & (y_m <= self.y_max_m)
         return inside if z_m is None else inside & (z_m <= self.z_max_m)
 
+    @property
+    def walls_m(self) -> tuple[float, float, float, float]:
+        """The horizontal bounds (x min, x max, y min, y max), as the barrier filter takes its walls."""
+        return (self.x_min_m, self.x_max_m, self.y_min_m, self.y_max_m)
+
 
 @dataclass(frozen=True)
 class Mocap:

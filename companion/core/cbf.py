@@ -85,8 +85,9 @@ ratio 1.19 instead of 1.60.
 The arena's walls (``walls_m``): each is the UAV's mirror image, a neighbour that takes no share
 and flies the UAV's reflected velocity (:func:`mirrors`), so the same barrier keeps half the
 safety distance from the wall; where no rate meets every constraint the wall comes first
-(:func:`solve`). The law keeps its approach off the walls; the filter's swerves must not undo
-that (it pushed two UAVs the approach had brought along a wall out of the arena, crossing20).
+(:func:`solve`). Leaving the arena is a failure, and a swerve is where it would start: a UAV
+that a neighbour pushes along a wall, or a roundabout's right turn taken beside one (squeezed
+between a wall and a head-on neighbour, the turn took a UAV out to x = 6.1 m in the tests).
 
 Limits: a constant-speed vehicle cannot stop, and the rate limit bounds what it can do; where
 the constraints cannot all be met (``infeasible``) there are two cases. Squeezed between

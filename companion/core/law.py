@@ -74,8 +74,6 @@ from companion.core.xp import namespace, wrap_pi
 NEG_INF = float("-inf")
 INF = float("inf")
 SAME_COAST_S = 1e-3  # coasts this close price the same own epoch (within a millisecond of flight)
-APPROACH_SLACK_S = 1.0  # the approach's bearing opens fully only for this much slack (less: in proportion)
-WALL_RHO = 2.0  # the approach's opened bearing is gone this many turn radii from the arena's wall
 TICK_SMOOTH_S = 0.5  # the loop's period is averaged over this long: a scheduler's jitter is not a rate
 
 
@@ -122,11 +120,6 @@ class LawTuning:
     loiter_radius_rho: float = knob(
         2.5, "robust: an early UAV holds on a circle of this many rho round its target (>= 2.2)", low=2.2
     )
-    approach_bearing_rad: float = knob(
-        1.2,
-        "robust: on its way to the holding circle an early UAV opens its bearing up to this (< pi/2: it"
-        " still closes in, spiralling), inside the arena; 0: it loses all its time on the circle",
-    )
     converge_window_s: float = knob(
         15.0,
         "robust: a team deadline that recedes 80 % of this in this long is *not converging*: the flight"
@@ -144,7 +137,6 @@ class LawConfig(LawTuning):
     yaw_lag_s: float = 0.0  # first-order yaw-rate lag the robust law compensates
     settle_s: float = 0.0  # robust: no commit until this long after first hearing the team
     arrival_radius_m: float = 0.0  # robust: aim to enter the arrival disc (not its centre) on time
-    walls_m: tuple[float, float, float, float] = (-INF, INF, -INF, INF)  # the arena: x min/max, y min/max (ENU)
 
 
 @dataclass(slots=True)
@@ -530,13 +522,7 @@ def _steer(
     - *Holding pattern*: an early UAV loses time on a circle of ``loiter_radius_rho`` rho round
       its target, never by flying away: the bearing is capped at pi/2 (tangent) on the circle,
       less outside it (closing in), more inside. The cap falls away by itself when the length
-      left fits a bearing below it: the UAV leaves the circle at the right moment. On its way
-      there the cap is ``approach_bearing_rad`` (< pi/2; in proportion to the slack below
-      ``APPROACH_SLACK_S``: milliseconds opened it in +-wbar pulses): the UAV spirals in, closing
-      at v cos p, and loses time on the way instead of all of it on the circle, where the
-      neighbours of targets a few metres apart hold too (their circles intersect: at 2.5 rho
-      with rho up to 1 m, targets 3 m apart). Within ``WALL_RHO`` + 1 rho of the arena's wall
-      (``walls_m``) that cap shrinks to nothing: the UAV turns to its target, which is inside.
+      left fits a bearing below it: the UAV leaves the circle at the right moment.
     """
     v, wbar, now, hold = obs.speed_m_s, obs.wbar_rad_s, obs.now_s, pred["hold"]
     r, p, side, near, low = geo["r"], geo["p"], geo["side"], geo["near"], geo["low"]
@@ -558,11 +544,7 @@ def _steer(
     cliff = low & (p_b - p < cfg.cliff_rad) & (need < geo["top"] + v * cfg.gap_tol_s)
     p_d = xp.where(cliff & (p < PI - p_b), xp.minimum(p_d, p), p_d)  # not on the high branch
     hold_r = cfg.loiter_radius_rho * rho
-    x_lo, x_hi, y_lo, y_hi = cfg.walls_m
-    wall = xp.minimum(xp.minimum(pred["x"] - x_lo, x_hi - pred["x"]), xp.minimum(pred["y"] - y_lo, y_hi - pred["y"]))
-    room = xp.clip((wall - WALL_RHO * rho) / rho, 0.0, 1.0)
-    p_far = cfg.approach_bearing_rad * room * xp.clip(early_s / APPROACH_SLACK_S, 0.0, 1.0)
-    p_cap = xp.clip(0.5 * PI + 0.5 * PI * (hold_r - r) / rho, p_far, PI)
+    p_cap = xp.clip(0.5 * PI + 0.5 * PI * (hold_r - r) / rho, 0.0, PI)
     capped = p_d > p_cap
     p_d = xp.where(capped, p_cap, p_d)
     reachable = (need < l_pi) | capped
