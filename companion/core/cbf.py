@@ -271,15 +271,15 @@ def solve(
     ok = (lo <= hi) & ~flat_bad
     clipped = np.clip(np.asarray(omega_nom, float), lo, hi)
 
-    def worst(w: np.ndarray) -> np.ndarray:
-        slack = np.where(np.isfinite(b), a * w[:, None] - b, np.inf)
+    def worst(w: np.ndarray, slots: np.ndarray | bool = True) -> np.ndarray:
+        """The least slack of ``slots``' constraints at the rate ``w`` (negative: violated)."""
+        slack = np.where(slots & np.isfinite(b), a * w[:, None] - b, np.inf)
         return slack.min(axis=1)
 
     left, right = worst(wbar), worst(-wbar)
     fallback = np.where(squeezed | (left <= right), -wbar, wbar)
     if wall is not None:
-        on_wall = lambda w: np.where(wall & np.isfinite(b), a * w[:, None] - b, np.inf).min(axis=1)  # noqa: E731
-        w_left, w_right = on_wall(wbar), on_wall(-wbar)
+        w_left, w_right = worst(wbar, wall), worst(-wbar, wall)
         fallback = np.where((w_right < 0.0) & (w_left > w_right), wbar, fallback)
         fallback = np.where((w_left < 0.0) & (w_right > w_left), -wbar, fallback)
     return np.where(ok, clipped, fallback), ~ok
@@ -477,9 +477,9 @@ def mirrors(
     An image flies the UAV's reflected velocity, so the pair's miss distance is twice the UAV's
     distance to the wall: the barrier that keeps 2 r_c + margin from a neighbour keeps half that
     from the wall, with the same horizon, right of way and limits. The image takes no share (it
-    is not cooperative: the UAV keeps the whole constraint). Without it the filter, which knows
-    only neighbours, pushed two UAVs out of the arena where the law's approach had brought them
-    along a wall (crossing20).
+    is not cooperative: the UAV keeps the whole constraint). Without it the filter knows only
+    neighbours, and a swerve beside a wall (a neighbour's push, a roundabout's turn right) takes
+    the UAV out of the arena.
     """
     x, y = np.asarray(x_m, float), np.asarray(y_m, float)
     ones = np.ones(x.shape[0])
