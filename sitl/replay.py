@@ -315,7 +315,11 @@ def timing(cfg: MissionConfig, logs: list[Path]) -> dict:
         return float(np.percentile(a, q)) if a else float("nan")
 
     return {
-        "rate_hz": float(1.0 / np.median(period)) if period else float("nan"),
+        # ticks per second, not 1 / the median period: the loop keeps an absolute schedule, so a
+        # wake-up late by e makes one period long and the next short, and with the lateness skewed
+        # most periods are a little short (ring10 on CI: 60 % near 19.7 ms, a third near 20.7 ms,
+        # the median 19.8 ms, "50.5 Hz" for a loop that ran 49.99). A burst still shows here.
+        "rate_hz": float(len(period) / np.sum(period)) if period else float("nan"),
         "tick_error_p99_ms": pct(list(err), 99) * 1e3,
         "tick_error_median_ms": pct(list(err), 50) * 1e3,
         "pose_age_median_ms": pct(pose_age, 50) * 1e3,
