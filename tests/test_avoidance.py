@@ -127,14 +127,37 @@ def test_four_way_off_centre_on_a_lagged_turn_the_squeezed_turn_right_a_roundabo
 
 
 def test_infeasible_squeezed_turns_right_short_of_rate_turns_the_asked_way() -> None:
+    """Nothing due within ``due_s``: the roundabout (squeezed: right) or the least violation."""
     wbar = np.array([1.0, 1.0])
     # row 0: one neighbour needs omega >= 0.5, another omega <= -0.2 (a > 0 slot violated least by left)
     # row 1: one neighbour needs omega >= 1.4: only the rate limit is short
     a = np.array([[4.0, -1.0], [2.0, 0.0]])
     b = np.array([[2.0, 0.2], [2.8, -np.inf]])
-    omega, infeasible = cbf.solve(np.zeros(2), a, b, wbar)
-    assert infeasible.tolist() == [True, True]
-    assert omega.tolist() == [-1.0, 1.0]
+    for urgency in (None, np.array([[1.0, 1.2], [0.8, np.inf]])):
+        omega, infeasible = cbf.solve(np.zeros(2), a, b, wbar, urgency, due_s=0.5)
+        assert infeasible.tolist() == [True, True]
+        assert omega.tolist() == [-1.0, 1.0]
+
+
+def test_infeasible_a_constraint_due_within_due_s_comes_first() -> None:
+    """Something due within ``due_s``: the constraints are met most urgent first, each narrowing the
+    interval, the rate the end nearest the first one that would empty it."""
+    wbar = np.ones(5)
+    # rows 0, 1: one neighbour needs omega >= 0.5, another omega <= -0.2; the one due first is met
+    # and the rate is as close to the other as that allows (the roundabout would turn row 0 right).
+    # Row 2: a wall (-inf) before a neighbour. Rows 3, 4 (the flicker of crossing6 seed 12): a
+    # neighbour due in 0.2 s asks for more than the rate limit; a far one, satisfied straight on
+    # (omega <= 0.33), is in the set or out of it: the turn is the same, left at full rate (the
+    # roundabout turned it right whenever the far one was in: full left and full right by turns).
+    a = np.array([[4.0, -1.0], [4.0, -1.0], [4.0, -1.0], [1.0, -3.0], [1.0, 0.0]])
+    b = np.array([[2.0, 0.2], [2.0, 0.2], [2.0, 0.2], [2.6, -1.0], [2.6, -np.inf]])
+    urgency = np.array([[0.4, 1.0], [1.0, 0.4], [0.1, -np.inf], [0.2, 1.9], [0.2, np.inf]])
+    omega, infeasible = cbf.solve(np.zeros(5), a, b, wbar, urgency, due_s=0.5)
+    assert infeasible.all()
+    assert omega.tolist() == [0.5, -0.2, -0.2, 1.0, 1.0]
+    # urgency: seconds to the safety disc flying straight; not closing, never
+    t = cbf.urgency(np.array([[3.0, 3.0]]), np.zeros((1, 2)), np.array([[-2.0, 1.0]]), np.zeros((1, 2)), 1.0)
+    assert t[0, 0] == pytest.approx(1.0) and t[0, 1] == np.inf
 
 
 def test_a_uav_with_time_to_lose_swerves_wide_and_the_other_flies_on() -> None:

@@ -196,7 +196,10 @@ class Avoidance:
         2.0, "`cbf`: the horizon: a pair that would come too close within it is steered apart", low=0.0, strict=True
     )
     min_lookahead_s: float = doc(
-        0.5, "`cbf`: a turn's effect on the miss distance is weighed at least this far ahead", low=0.0
+        0.5,
+        "`cbf`: the time a turn needs to act: its effect on the miss distance is weighed at least this far"
+        " ahead, and where the constraints conflict one due sooner is met first",
+        low=0.0,
     )
     drop_back_m: float = doc(
         1.6,

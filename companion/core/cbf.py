@@ -85,20 +85,36 @@ ratio 1.19 instead of 1.60.
 The arena's walls (``walls_m``): each is the UAV's mirror image, a neighbour that takes no share
 and flies the UAV's reflected velocity (:func:`mirrors`), so the same barrier keeps half the
 safety distance from the wall; where no rate meets every constraint the wall comes first
-(:func:`solve`). Leaving the arena is a failure, and a swerve is where it would start: a UAV
+(it is always due: see "Limits"). Leaving the arena is a failure, and a swerve is where it would start: a UAV
 that a neighbour pushes along a wall, or a roundabout's right turn taken beside one (squeezed
 between a wall and a head-on neighbour, the turn took a UAV out to x = 6.1 m in the tests).
 
-Limits: a constant-speed vehicle cannot stop, and the rate limit bounds what it can do; where
-the constraints cannot all be met (``infeasible``) there are two cases. Squeezed between
-neighbours on both sides (one pair's constraint asks for a turn left, another's for a turn
-right), the UAV turns right at full rate, as a tie does: in a symmetric crossing all of them
-are squeezed at once, and turning each the way that violates its constraints least turned two
-into each other (0.61 m through a 0.2 s response lag, 0.23 m at 0.3 s; the four of them all
-turning right make a roundabout and keep 1.11 m). Short only of rate (every constraint asks the
-same way), it turns at full rate that way (the least violation). From far enough apart (each
-needs about sqrt(2 rho r + r^2) to turn clear) a pair always can; packed tighter, no filter can
-promise it.
+Limits: a constant-speed vehicle cannot stop, and the rate limit bounds what it can do. Where
+the constraints cannot all be met (``infeasible``) what decides is whether one of them is due:
+the pair, flown straight, inside its safety distance within ``min_lookahead_s`` (the time a
+turn needs to act; :func:`urgency`; a wall is always due).
+
+- Nothing due: the roundabout. Squeezed between neighbours on both sides (one pair's
+  constraint asks for a turn left, another's for a turn right), the UAV turns right at full
+  rate, as a tie does: in a symmetric crossing all of them are squeezed at once, and turning
+  each the way that violates its constraints least turned two into each other (0.61 m through
+  a 0.2 s response lag, 0.23 m at 0.3 s; the four of them all turning right make a roundabout
+  and keep 1.11 m). Short only of rate (every constraint asks the same way), it turns at full
+  rate that way (the least violation).
+- Something due: the constraints are met one by one, the most urgent first, each narrowing the
+  interval of rates, until one would empty it; the rate is the end of the interval nearest to
+  that one. The roundabout alone let a far neighbour decide: an urgent pair short of rate (turn
+  left at full rate), and a far one at the edge of the pair test, satisfied straight on, entering
+  and leaving the set tick by tick; each time it made the UAV "squeezed", and the turn flipped
+  between full left and full right, which through a 0.2 s lag is flying straight on (crossing6
+  seed 12: two UAVs at 0.06 m; 1.02 m now). Met most urgent first everywhere, the far ones
+  decided too little: a UAV between two neighbours both about 2 s off turned against the law
+  and the roundabout towards the one a tenth of a second nearer, and the crossings cost time
+  (128 six-UAV crossing missions: 65 met every figure instead of 81, against 88 with the
+  two cases).
+
+From far enough apart (each needs about sqrt(2 rho r + r^2) to turn clear) a pair always can;
+packed tighter, no filter can promise it.
 
 Pure and vectorised: one UAV with a few neighbours on the companion, N UAVs with K neighbour
 slots each in the simulator, the same function.
@@ -128,7 +144,8 @@ class CbfConfig:
     stale_after_s: float = 0.5  # a neighbour's state older than this is a prediction: it takes no share
     stale_growth_m_s: float = 1.0  # and the margin grows by (age - stale_after_s) x this
     range_s: float = 2.0  # tau: the horizon of the miss distance (pairs that could meet within it)
-    min_lookahead_s: float = 0.5  # the turn's effect on the miss distance is weighed at least this far ahead
+    min_lookahead_s: float = 0.5  # the time a turn needs to act: its effect on the miss distance is weighed at least
+    # this far ahead, and where the constraints conflict, one due sooner is met first (module docstring, "Limits")
     drop_back_m: float = 1.6  # a give-way UAV abreast closer than this, held off its turn, drops back (0: never)
     drop_back_after_s: float = 0.2  # ... once held off this long without a break
     yield_margin_m: float = 0.2  # added to the margin of a UAV with time to lose (see "Who swerves wide")
@@ -246,43 +263,90 @@ def constraints(
     return np.where(on, a, 0.0), np.where(on, b, -np.inf), np.where(on, h, np.inf)
 
 
+def urgency(px: np.ndarray, py: np.ndarray, ux: np.ndarray, uy: np.ndarray, safety_m: np.ndarray) -> np.ndarray:
+    """How soon each pair, flown straight, comes within ``safety_m``: (|p| - r) / closing speed [s]
+    (0 inside it, inf for a pair that is not closing). ``p = p_j - p_i``, ``u = v_j - v_i`` (N, K).
+
+    Decides, where the constraints conflict, whether one of them must be met first (module
+    docstring, "Limits").
+    """
+    d = np.hypot(px, py)
+    closing = -(px * ux + py * uy) / np.maximum(d, 1e-12)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.maximum(d - safety_m, 0.0) / closing
+    return np.where(closing > 1e-3, t, np.inf)
+
+
 def solve(
-    omega_nom: np.ndarray, a: np.ndarray, b: np.ndarray, wbar: np.ndarray, wall: np.ndarray | None = None
+    omega_nom: np.ndarray,
+    a: np.ndarray,
+    b: np.ndarray,
+    wbar: np.ndarray,
+    urgency: np.ndarray | None = None,
+    due_s: float = 0.0,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The rate closest to ``omega_nom`` with a omega >= b for every slot and |omega| <= wbar.
 
     Exact for this one-dimensional QP: the feasible set is an interval. Where it is empty
-    (``infeasible``), one of two cases (module docstring, "Limits"): squeezed, the constraints
-    themselves conflict (one neighbour needs a turn left, another a turn right): right at full
-    rate, the roundabout; otherwise only the rate limit is short: the rate limit that violates
-    the constraints least (right on a tie). Either way a wall (``wall`` (N, K): the slots that
-    are the arena's walls) comes first: where the full turn right breaks a wall constraint that
-    the full turn left breaks less, the turn is left (squeezed between a wall and a head-on
-    neighbour, the roundabout flew out of the arena). Returns ``(omega, infeasible)``.
+    (``infeasible``; module docstring, "Limits") and some constraint is due within ``due_s``
+    (``urgency`` (N, K) [s], :func:`urgency`; the walls' -inf), the constraints are met one by
+    one, the most urgent first, each narrowing the interval, until one would empty it: the rate
+    is then the end of the interval nearest to that one. Where none is due so soon (or
+    ``urgency`` is None): squeezed, the constraints themselves conflict (one neighbour needs a
+    turn left, another a turn right): right at full rate, the roundabout; otherwise only the
+    rate limit is short: the rate limit that violates the constraints least (right on a tie).
+    Returns ``(omega, infeasible)``.
     """
-    wbar = np.asarray(wbar, float)
+    wbar = np.asarray(wbar, float) * np.ones(a.shape[0])
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = b / a
-    lo = np.max(np.where(a > 0, ratio, -np.inf), axis=1)
-    hi = np.min(np.where(a < 0, ratio, np.inf), axis=1)
-    squeezed = lo > hi
-    flat_bad = np.any((a == 0) & (b > 0), axis=1)
-    lo, hi = np.maximum(lo, -wbar), np.minimum(hi, wbar)
-    ok = (lo <= hi) & ~flat_bad
-    clipped = np.clip(np.asarray(omega_nom, float), lo, hi)
+    lo = np.maximum(np.max(np.where(a > 0, ratio, -np.inf), axis=1), -wbar)
+    hi = np.minimum(np.min(np.where(a < 0, ratio, np.inf), axis=1), wbar)
+    flat_bad = np.any((a == 0) & (b > 0), axis=1)  # a constraint no turn can help (counted only)
+    ok = lo <= hi
+    bad = np.flatnonzero(~ok)
+    if bad.size:  # a few rows, a few slots each
+        lo[bad], hi[bad] = _fallback(a[bad], b[bad], ratio[bad], wbar[bad], urgency, bad, due_s)
+    omega = np.clip(np.asarray(omega_nom, float), lo, hi)
+    return omega, ~ok | flat_bad
 
-    def worst(w: np.ndarray, slots: np.ndarray | bool = True) -> np.ndarray:
-        """The least slack of ``slots``' constraints at the rate ``w`` (negative: violated)."""
-        slack = np.where(slots & np.isfinite(b), a * w[:, None] - b, np.inf)
-        return slack.min(axis=1)
 
-    left, right = worst(wbar), worst(-wbar)
-    fallback = np.where(squeezed | (left <= right), -wbar, wbar)
-    if wall is not None:
-        w_left, w_right = worst(wbar, wall), worst(-wbar, wall)
-        fallback = np.where((w_right < 0.0) & (w_left > w_right), wbar, fallback)
-        fallback = np.where((w_left < 0.0) & (w_right > w_left), -wbar, fallback)
-    return np.where(ok, clipped, fallback), ~ok
+def _fallback(
+    a: np.ndarray,
+    b: np.ndarray,
+    ratio: np.ndarray,
+    wbar: np.ndarray,
+    urgency: np.ndarray | None,
+    rows: np.ndarray,
+    due_s: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`solve`'s rates where no rate meets every constraint, as an interval ``(lo, hi)`` per row."""
+    live = np.isfinite(b) & (a != 0.0)
+    m = a.shape[0]
+    # the roundabout: squeezed, right at full rate; short only of rate, the least violation
+    squeezed = np.max(np.where(a > 0, ratio, -np.inf), axis=1) > np.min(np.where(a < 0, ratio, np.inf), axis=1)
+    left = np.where(live, a * wbar[:, None] - b, np.inf).min(axis=1)
+    right = np.where(live, -a * wbar[:, None] - b, np.inf).min(axis=1)
+    w = np.where(squeezed | (left <= right), -wbar, wbar)
+    if urgency is None:
+        return w, w
+    u = np.where(live, np.asarray(urgency, float)[rows], np.inf)
+    due = u.min(axis=1) <= due_s
+    # the most urgent first: each constraint narrows the interval until one would empty it
+    order = np.argsort(u, axis=1, kind="stable")
+    lo, hi, stop = -wbar.copy(), wbar.copy(), np.zeros(m, bool)
+    idx = np.arange(m)
+    for c in range(a.shape[1]):
+        k = order[:, c]
+        ak, rk = a[idx, k], ratio[idx, k]
+        on = live[idx, k] & ~stop
+        nl = np.where(on & (ak > 0), np.maximum(lo, rk), lo)
+        nh = np.where(on & (ak < 0), np.minimum(hi, rk), hi)
+        empty = on & (nl > nh)
+        end = np.where(ak > 0, hi, lo)  # the end nearest to the constraint that would empty it
+        lo, hi = np.where(empty, end, nl), np.where(empty, end, nh)
+        stop |= empty
+    return np.where(due, lo, w), np.where(due, hi, w)
 
 
 def horizon(time_to_deadline_s: np.ndarray, cfg: CbfConfig) -> np.ndarray:
@@ -464,7 +528,11 @@ def filter_rate(
             cfg,
             period_s,
         )
-    omega, infeasible = solve(omega_nom, a, b, wbar_rad_s, wall)
+    v_i = np.asarray(speed_m_s, float)[:, None]
+    urgent = urgency(px, py, ovx_m_s - v_i * np.cos(th_i), ovy_m_s - v_i * np.sin(th_i), safety)
+    if wall is not None:  # the walls come first: leaving the arena is a failure
+        urgent = np.where(wall, -np.inf, urgent)
+    omega, infeasible = solve(omega_nom, a, b, wbar_rad_s, urgent, cfg.min_lookahead_s)
     return Filtered(omega, np.abs(omega - law) > 1e-9, infeasible, state)
 
 
