@@ -84,10 +84,11 @@ ratio 1.19 instead of 1.60.
 
 The arena's walls (``walls_m``): each is the UAV's mirror image, a neighbour that takes no share
 and flies the UAV's reflected velocity (:func:`mirrors`), so the same barrier keeps half the
-safety distance from the wall; where no rate meets every constraint the wall comes first
-(it is always due: see "Limits"). Leaving the arena is a failure, and a swerve is where it would start: a UAV
-that a neighbour pushes along a wall, or a roundabout's right turn taken beside one (squeezed
-between a wall and a head-on neighbour, the turn took a UAV out to x = 6.1 m in the tests).
+safety distance from the wall; where no rate meets every constraint the wall comes first (it
+is always due: see "Limits"). Leaving the arena is a failure, and a swerve is where it would
+start: a UAV that a neighbour pushes along a wall, or a roundabout's right turn taken beside
+one (squeezed between a wall and a head-on neighbour, the turn took a UAV out to x = 6.1 m in
+the tests).
 
 Limits: a constant-speed vehicle cannot stop, and the rate limit bounds what it can do. Where
 the constraints cannot all be met (``infeasible``) what decides is whether one of them is due:
@@ -300,13 +301,15 @@ def solve(
     wbar = np.asarray(wbar, float) * np.ones(a.shape[0])
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = b / a
-    lo = np.maximum(np.max(np.where(a > 0, ratio, -np.inf), axis=1), -wbar)
-    hi = np.minimum(np.min(np.where(a < 0, ratio, np.inf), axis=1), wbar)
+    lo_c = np.max(np.where(a > 0, ratio, -np.inf), axis=1)  # the constraints' own interval
+    hi_c = np.min(np.where(a < 0, ratio, np.inf), axis=1)
+    lo, hi = np.maximum(lo_c, -wbar), np.minimum(hi_c, wbar)
     flat_bad = np.any((a == 0) & (b > 0), axis=1)  # a constraint no turn can help (counted only)
     ok = lo <= hi
     bad = np.flatnonzero(~ok)
     if bad.size:  # a few rows, a few slots each
-        lo[bad], hi[bad] = _fallback(a[bad], b[bad], ratio[bad], wbar[bad], urgency, bad, due_s)
+        u = None if urgency is None else np.asarray(urgency, float)[bad]
+        lo[bad], hi[bad] = _fallback(a[bad], b[bad], ratio[bad], wbar[bad], lo_c[bad] > hi_c[bad], u, due_s)
     omega = np.clip(np.asarray(omega_nom, float), lo, hi)
     return omega, ~ok | flat_bad
 
@@ -316,21 +319,21 @@ def _fallback(
     b: np.ndarray,
     ratio: np.ndarray,
     wbar: np.ndarray,
+    squeezed: np.ndarray,
     urgency: np.ndarray | None,
-    rows: np.ndarray,
     due_s: float,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`solve`'s rates where no rate meets every constraint, as an interval ``(lo, hi)`` per row."""
+    """:func:`solve`'s rates where no rate meets every constraint, as an interval ``(lo, hi)`` per row
+    (the rows :func:`solve` passes: ``squeezed`` where the constraints themselves conflict)."""
     live = np.isfinite(b) & (a != 0.0)
     m = a.shape[0]
     # the roundabout: squeezed, right at full rate; short only of rate, the least violation
-    squeezed = np.max(np.where(a > 0, ratio, -np.inf), axis=1) > np.min(np.where(a < 0, ratio, np.inf), axis=1)
     left = np.where(live, a * wbar[:, None] - b, np.inf).min(axis=1)
     right = np.where(live, -a * wbar[:, None] - b, np.inf).min(axis=1)
     w = np.where(squeezed | (left <= right), -wbar, wbar)
     if urgency is None:
         return w, w
-    u = np.where(live, np.asarray(urgency, float)[rows], np.inf)
+    u = np.where(live, urgency, np.inf)
     due = u.min(axis=1) <= due_s
     # the most urgent first: each constraint narrows the interval until one would empty it
     order = np.argsort(u, axis=1, kind="stable")
