@@ -1,7 +1,9 @@
 """``companion bench``: speed figures, printed, never asserted.
 
 Targets (issue 2): closed-form L >= 1000x faster than the brute force; a scalar controller step
-<= 20 us (median); the simulator >= 5e6 robot-steps/s at N = 10,000 on one core.
+<= 20 us (median); the simulator >= 5e6 robot-steps/s at N = 10,000 on one core. The avoidance
+filter has no target of its own: its figures say what turning it on costs, on the companion per
+tick and in the simulator per robot-step.
 """
 
 from __future__ import annotations
@@ -97,6 +99,55 @@ def bench_ident() -> None:
     )
 
 
+def bench_avoid(quick: bool) -> None:
+    """The barrier filter's cost: one UAV's call per tick as the companion makes it (five
+    neighbours and the arena's walls), and the simulator flying the crossing missions with it
+    off and on (the filter runs for every UAV on every control tick that has a pair in range).
+
+    The scalar case flies six UAVs straight through the middle of a 10 m arena (the crossing6
+    geometry, nobody swerving), so the calls see the pairs come into range, conflict and part."""
+    from companion.cli import resolve_config
+    from companion.config import load
+    from companion.core import cbf
+
+    n, k_ticks, dt = 6, 600, 0.02
+    ang = np.arange(n) * 2.0 * math.pi / n
+    x0, y0, th = 4.0 * np.cos(ang), 4.0 * np.sin(ang), ang + math.pi + 0.05
+    v = np.full(n, 0.7)
+    times, infeasible = [], 0
+    ccfg, walls = cbf.CbfConfig(), (-5.0, 5.0, -5.0, 5.0)
+    for k in range(k_ticks):
+        t = k * dt
+        x, y = x0 + v * t * np.cos(th), y0 + v * t * np.sin(th)
+        vx, vy = v * np.cos(th), v * np.sin(th)
+        o = np.arange(1, n)
+        t0 = time.perf_counter()
+        res = cbf.filter_rate(
+            np.array([0.3]), x[:1], y[:1], th[:1], v[:1], np.array([1.3]),
+            x[o][None], y[o][None], vx[o][None], vy[o][None], np.ones((1, n - 1), bool),
+            np.ones((1, n - 1), bool), np.zeros((1, n - 1)), 0.5, ccfg, cbf.horizon(np.array([10.0 - t]), ccfg),
+            None, None, dt, np.array([False]), np.zeros((1, n - 1)), walls,
+        )  # fmt: skip
+        times.append(time.perf_counter() - t0)
+        infeasible += int(res.infeasible[0])
+    us = np.array(times[10:]) * 1e6
+    print(
+        f"avoidance filter, one UAV's tick (5 neighbours + walls): median {np.median(us):6.1f} us,"
+        f" p99 {np.percentile(us, 99):6.1f} us ({infeasible} of {k_ticks} ticks infeasible)"
+    )
+    run = harness("kinematic").run
+    for mission in ("crossing6",) if quick else ("crossing6", "crossing10"):
+        for on in (False, True):
+            cfg = load(resolve_config(mission), [f"avoidance.enabled={str(on).lower()}"])
+            t0 = time.perf_counter()
+            res = run(cfg, record=False)
+            dt_s = time.perf_counter() - t0
+            print(
+                f"simulator {mission:10s} (avoidance {'on ' if on else 'off'}, the whole flight):"
+                f" {res.robot_steps / dt_s:10.3e} robot-steps/s  ({res.steps} steps in {dt_s:.2f} s)"
+            )
+
+
 def bench_sim(quick: bool) -> None:
     run = harness("kinematic").run
 
@@ -149,4 +200,5 @@ def run_all(quick: bool = False) -> None:
     bench_step()
     bench_ident()
     bench_auth()
+    bench_avoid(quick)
     bench_sim(quick)

@@ -128,6 +128,7 @@ def test_bench_prints_figures() -> None:
     p = companion("bench", "--quick")
     assert p.returncode == 0, p.stderr
     assert "evals/s" in p.stdout and "robot-steps/s" in p.stdout and "us" in p.stdout
+    assert "avoidance filter, one UAV's tick" in p.stdout and "crossing6  (avoidance on" in p.stdout
 
 
 def test_every_command_explains_itself_with_examples_and_exit_status() -> None:

@@ -335,6 +335,8 @@ def _fallback(
         return w, w
     u = np.where(live, urgency, np.inf)
     due = u.min(axis=1) <= due_s
+    if not due.any():
+        return w, w
     # the most urgent first: each constraint narrows the interval until one would empty it
     order = np.argsort(u, axis=1, kind="stable")
     lo, hi, stop = -wbar.copy(), wbar.copy(), np.zeros(m, bool)
@@ -349,6 +351,8 @@ def _fallback(
         end = np.where(ak > 0, hi, lo)  # the end nearest to the constraint that would empty it
         lo, hi = np.where(empty, end, nl), np.where(empty, end, nh)
         stop |= empty
+        if stop.all():  # every row has its rate: the rest cannot change it
+            break
     return np.where(due, lo, w), np.where(due, hi, w)
 
 
