@@ -176,6 +176,7 @@ class Node:
         self.avoid_ticks = 0  # ticks on which the filter changed the law's rate
         self.drop_back = cbf.DropBack.none(1)  # the filter's drop-back state (cbf.drop_back)
         self.avoid_infeasible = 0  # ... and on which no rate met every constraint
+        self.steered_s = 0.0  # how long it overrode the law's rate in the convergence monitor's window
         self.velocity_gains: tuple[float, float, float] | None = None  # the autopilot's MPC_XY_VEL_*_ACC (preflight)
         self.roll_p_1_s: float | None = None  # ... and its MC_ROLL_P: the attitude's lag the setpoint leads
         self.state = State.CONNECT
@@ -607,8 +608,10 @@ class Node:
             while self.peers.events:  # peer joins, leaves, withdrawals: into the log
                 self.event(self.peers.events.pop(0)[1])
             nmax = self.peers.neighbour_max(now_epoch_s)
+            window_before = lstate.watch_s
             omega, value, lstate, counts = step(obs, nmax, lstate, lcfg)
             if self.ccfg is not None:
+                asked = float(omega)
                 omega = self._avoid(
                     float(omega),
                     x_now,
@@ -620,14 +623,19 @@ class Node:
                     bool(lstate.absorbing),
                 )
                 lstate = replace(lstate, omega_cmd=omega)  # the law's model follows what was sent
+                self.steered_s += held_s if abs(omega - asked) > 1e-9 else 0.0
             omega_prev = float(omega)
             if now_epoch_s - start_epoch >= next_ident_log:
                 next_ident_log += 5.0
                 self.event(self._ident_text(istate, vstate))
             if lstate.receding_s > 0:
                 raise Abort(
-                    receding_cause(float(lstate.receding_s), float(lstate.receding_own_s), lcfg.converge_window_s)
+                    receding_cause(
+                        float(lstate.receding_s), float(lstate.receding_own_s), lcfg.converge_window_s, self.steered_s
+                    )
                 )
+            if lstate.watch_s != window_before:  # the monitor's window restarted
+                self.steered_s = 0.0
             down = self._down(pose)
             gyro = self.ap.yaw_rate_enu_rad_s()  # the nose's measured rate; else the law's model of it
             w_nose = float(lstate.omega_act) if gyro is None else gyro

@@ -194,6 +194,7 @@ def run(
 
     active = np.ones(n, bool)
     reason = [""] * n
+    steered_s = np.zeros(n)  # how long the filter overrode each one's rate in its monitor's window
     inside = np.hypot(x0 - xt, y0 - yt) <= radius
     counts = np.zeros(n, bool)
     t_arrive = np.full(n, np.nan)
@@ -236,6 +237,7 @@ def run(
                 omega = np.where(trig, wbar, omega)
             elif av.enabled:
                 horizon = cbf.horizon(new_state.deadline_s - now, ccfg)
+                asked = omega
                 omega, drop = _safe_rate(
                     omega,
                     xm,
@@ -254,15 +256,18 @@ def run(
                     np.broadcast_to(new_state.absorbing, (n,)),
                     None if box is None else box.walls_m,
                 )
+                steered_s += np.where(active & (np.abs(omega - asked) > 1e-9), hold_s, 0.0)
             if av.enabled:  # the law's model of the vehicle follows the rate that was sent
                 new_state = replace(new_state, omega_cmd=omega)
             # Arrived UAVs keep their memory and their last broadcast, and stop commanding.
+            window_before = state.watch_s
             state = _merge(state, new_state, active)
             receding = active & (np.broadcast_to(state.receding_s, (n,)) > 0)
             for i in np.nonzero(receding)[0]:
                 reason[i] = receding_cause(
-                    float(state.receding_s[i]), float(state.receding_own_s[i]), lcfg.converge_window_s
+                    float(state.receding_s[i]), float(state.receding_own_s[i]), lcfg.converge_window_s, steered_s[i]
                 )
+            steered_s = np.where(np.broadcast_to(state.watch_s != window_before, (n,)), 0.0, steered_s)
             active &= ~receding
             if apply_k is not None:  # what flies until each UAV's new setpoint arrives
                 flying = _flying(k, apply_k, flying, (fwd_held, left_held, w_cmd))

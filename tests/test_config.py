@@ -64,7 +64,22 @@ BAD = [
     ),  # fmt: skip
     ("unknown mocap axes", lambda d: d.__setitem__("mocap", {"axes": "x_up"}), "mocap.axes"),
     ("same mocap body", lambda d: [u.__setitem__("mocap_body", "cf1") for u in d["uav"]], "uav[1].mocap_body"),
+    ("targets inside avoidance's berth", lambda d: _close_targets(d, True), "uav[1].target_x_m"),
 ]
+
+
+def _close_targets(d: dict, avoid: bool) -> None:
+    """UAV 2's target 0.6 m from UAV 1's: with avoidance on (1.1 m kept), neither could arrive."""
+    d["uav"][1].update(target_x_m=d["uav"][0]["target_x_m"] + 0.6, target_y_m=d["uav"][0]["target_y_m"])
+    d["avoidance"] = {"enabled": avoid, "method": "cbf"}
+
+
+def test_close_targets_are_refused_only_with_avoidance_on() -> None:
+    """The message names both UAVs, their distance and the berth; without avoidance they may share."""
+    with pytest.raises(ConfigError) as exc:
+        from_dict(mutate(lambda d: _close_targets(d, True)))
+    assert "UAV 1's and UAV 2's targets are 0.60 m apart, closer than the 1.1 m" in str(exc.value)
+    assert from_dict(mutate(lambda d: _close_targets(d, False))).n == 2
 
 
 @pytest.mark.parametrize("label,fn,field", BAD, ids=[b[0] for b in BAD])

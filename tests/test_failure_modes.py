@@ -128,6 +128,30 @@ def test_a_deadline_that_keeps_receding_ends_the_flight_with_its_cause(tmp_path:
     assert last < 60.0, last  # stopped by the monitor, not flown to t_max
 
 
+def test_a_deadline_raised_while_steered_clear_says_so(tmp_path: Path) -> None:
+    """Two targets 0.6 m apart: the config check refuses them with avoidance on (neither could
+    arrive); given the mission anyway, the simulator's filter holds each UAV off the other's
+    target, both raise the deadline, and each one's line says how long it was steered clear."""
+    from dataclasses import replace
+
+    a = "id = 1\nx_m = -3.0\ny_m = 0.0\ntheta_rad = 0.0\nspeed_m_s = 0.8\nmax_yaw_rate_rad_s = 1.6\n"
+    a += "target_x_m = 0.3\ntarget_y_m = 0.0\n"
+    b = "id = 2\nx_m = 3.0\ny_m = 0.5\ntheta_rad = 3.14159\nspeed_m_s = 0.8\nmax_yaw_rate_rad_s = 1.6\n"
+    b += "target_x_m = -0.3\ntarget_y_m = 0.0\n"
+    cfg = load(_two_uavs(tmp_path, a, b), ["sim.t_max_s=120"])
+    cfg = replace(cfg, avoidance=replace(cfg.avoidance, enabled=True, method="cbf"))
+    s = run(cfg, record=False).summary
+    assert s["arrived"] == 0 and s["pairs_closer_than_2rc"] == 0, s["cause"]
+    reasons = [u["reason"] for u in s["uavs"]]
+    assert all("raised by its own epoch" in r for r in reasons), reasons
+    steered = [float(r.split("steered clear of its neighbours for ")[1].split(" s")[0]) for r in reasons]
+    assert all(3.0 <= t <= 15.0 for t in steered), reasons  # a share of the 15 s window, not all of the flight
+    quiet = run(
+        load(CONFIGS / "table1_set1.toml", ["plant.model=first_order", "plant.yaw_rate_max_rad_s=0.5"]), record=False
+    )
+    assert all("steered" not in u["reason"] for u in quiet.summary["uavs"])  # avoidance off: never said
+
+
 def test_the_one_line_cause_names_the_uav_that_raised_the_deadline_first() -> None:
     """Of four UAVs stopped `not converging`, UAV 4's own epoch kept raising it: the summary's
     line leads with UAV 4, not with the three that only followed their neighbours."""

@@ -151,6 +151,7 @@ def _validate(cfg: MissionConfig) -> None:
             raise ConfigError(f"uav[{i}].id: must be >= 0, got {u.id}")
         require_positive(f"uav[{i}].speed_m_s", u.speed_m_s)
         require_positive(f"uav[{i}].max_yaw_rate_rad_s", u.max_yaw_rate_rad_s)
+    _targets_apart(cfg)
     owner: dict[str, int] = {}
     for i, u in enumerate(cfg.uavs):
         first = owner.setdefault(u.body_name, u.id)
@@ -173,6 +174,39 @@ def _validate(cfg: MissionConfig) -> None:
                     raise ConfigError(f"comms.edges[{j}]: unknown UAV id {x}")
             if a_id == b_id:
                 raise ConfigError(f"comms.edges[{j}]: an edge joins two different UAVs")
+
+
+def _targets_apart(cfg: MissionConfig) -> None:
+    """With avoidance on, no two targets closer than the filter keeps two UAVs apart.
+
+    The team arrives together, so two such targets are occupied at the same instant: the filter
+    (``2 r_c + margin_m``; the paper's rule, 2 r_c) holds each UAV off the other's, neither
+    arrives, and the deadline recedes until the flight ends `not converging`. That is a mission
+    that cannot be flown, and it is said before take-off. Starts are not checked: a team may
+    take off closer and part (the separation figure says so)."""
+    a = cfg.avoidance
+    if not a.enabled or len(cfg.uavs) < 2:
+        return
+    import numpy as np
+
+    from companion.core.metrics import close_pairs
+
+    keep_m = 2.0 * a.disk_radius_m + (a.margin_m if a.method == "cbf" else 0.0)
+    tx = np.array([u.target_x_m for u in cfg.uavs])
+    ty = np.array([u.target_y_m for u in cfg.uavs])
+    i, j, d = close_pairs(tx, ty, keep_m - 1e-6)  # (exactly that far: they only touch)
+    if i.size:
+        k = int(np.argmin(d))
+        lo, hi = sorted((int(i[k]), int(j[k])))
+        u, w = cfg.uavs[lo], cfg.uavs[hi]
+        where = "generator" if cfg.generator is not None else f"uav[{hi}].target_x_m"
+        raise ConfigError(
+            f"{where}: UAV {u.id}'s and UAV {w.id}'s targets are {float(d[k]):.2f} m apart, closer"
+            f" than the {keep_m:g} m avoidance keeps between two UAVs (2 r_c"
+            + (" + margin_m" if a.method == "cbf" else "")
+            + "): arriving together, neither could; move a target or set avoidance.enabled = false"
+            + (f" ({i.size} such pairs)" if i.size > 1 else "")
+        )
 
 
 def from_dict(data: dict[str, Any], source: str = "<memory>") -> MissionConfig:

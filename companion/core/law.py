@@ -647,12 +647,19 @@ def hold_value(obs: Obs, state: LawState, cfg: LawConfig, resume_s: float) -> tu
 BY_NEIGHBOURS = "raised by its neighbours"  # how a receding_cause ends when the cause is elsewhere
 
 
-def receding_cause(receding_s: float, receding_own_s: float, window_s: float) -> str:
-    """The one-line reason of a UAV whose monitor fired (``LawState.receding_s`` > 0)."""
+def receding_cause(receding_s: float, receding_own_s: float, window_s: float, steered_s: float = 0.0) -> str:
+    """The one-line reason of a UAV whose monitor fired (``LawState.receding_s`` > 0).
+
+    ``steered_s``: how long in that window the avoidance filter overrode the law's rate (the
+    caller keeps it: the law does not know the filter). A deadline raised by a UAV that was
+    being steered clear of its neighbours is the filter's doing, and the line says so."""
     who = (
         "raised by its own epoch (it cannot make the deadline)" if receding_own_s > 0.5 * receding_s else BY_NEIGHBOURS
     )
-    return f"not converging: the team deadline receded {receding_s:.1f} s in {window_s:g} s, {who}"
+    line = f"not converging: the team deadline receded {receding_s:.1f} s in {window_s:g} s, {who}"
+    if who != BY_NEIGHBOURS and steered_s > 0.0:
+        line += f", steered clear of its neighbours for {steered_s:.1f} s of it"
+    return line
 
 
 LAWS = {"paper": paper_step, "robust": robust_step}
