@@ -35,8 +35,15 @@ def _human(summary: dict) -> str:
         f"  max T_i(0) = {_fmt(s['max_T0_s'])} s  lower bound = {_fmt(s['lower_bound_s'])} s"
         f"  ratio = {_fmt(s['ratio'], 4)}",
         f"  spread at t*: {_fmt(s['spread_m'], 4)} m, {_fmt(s['spread_s'], 4)} s  ->  {'OK' if s['ok'] else 'NOT OK'}",
-        "  uav   T0_s   t_arrive_s  r_at_first_m",
     ]
+    if s.get("min_separation_m") is not None and s.get("safe_separation_m") is not None:
+        lines.append(  # the figure a lab's hardware depends on, avoidance or not
+            f"  closest pair {_fmt(s['min_separation_m'])} m (2 r_c = {s['safe_separation_m']:g} m):"
+            f" {s.get('pairs_closer_than_2rc', 0)} pairs closer"
+        )
+    if s.get("cause"):
+        lines.append(f"  why: {s['cause']}")
+    lines.append("  uav   T0_s   t_arrive_s  r_at_first_m")
     for u in s["uavs"][:20]:
         lines.append(
             f"  {u['id']:>3}  {_fmt(u['T0_s']):>7}  {_fmt(u['t_arrive_s']):>9}  {_fmt(u['r_at_first_m'], 4):>10}"

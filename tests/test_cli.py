@@ -23,8 +23,16 @@ KEYS = {
     "spread_m",
     "spread_s",
     "ok",
+    "min_separation_m",
+    "safe_separation_m",
+    "pairs_closer_than_2rc",
+    "close_pairs",
+    "cause",
+    "left_arena",
+    "plant",
+    "flags",
     "uavs",
-}
+}  # every key the README's `--json` paragraph names
 
 
 def companion(*args: str) -> subprocess.CompletedProcess:
@@ -116,6 +124,8 @@ def test_sim_writes_each_uavs_flight_log_that_the_companions_readers_read(tmp_pa
 
     p = companion("sim", str(CONFIGS / "table1_set2.toml"), "--set", "sim.t_max_s=2", "--logs", str(tmp_path / "no"))
     assert p.returncode == 1
+    assert "\n  why: UAV 1: no arrival by sim.t_max_s = 2 s" in p.stdout, p.stdout  # the one line, on screen
+    assert "closest pair " in p.stdout and "(2 r_c = 1 m): 0 pairs closer" in p.stdout, p.stdout
     end = outcome(tmp_path / "no" / "uav1.csv")
     assert not end.arrived and end.state == "abort" and end.reason == "no arrival by sim.t_max_s = 2 s"
 
