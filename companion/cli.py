@@ -41,6 +41,14 @@ def _human(summary: dict) -> str:
             f"  closest pair {_fmt(s['min_separation_m'])} m (2 r_c = {s['safe_separation_m']:g} m):"
             f" {s.get('pairs_closer_than_2rc', 0)} pairs closer"
         )
+    av = s.get("avoidance")
+    if av:
+        share = av["steered_s"] / av["flown_s"] if av["flown_s"] > 0 else 0.0
+        stuck = f", {av['infeasible_ticks']} UAV-ticks with no rate meeting every constraint"
+        lines.append(
+            f"  avoidance {av['method']}: steered {av['steered_s']:.1f} of {av['flown_s']:.1f} UAV-seconds flown"
+            f" ({100 * share:.0f} %)" + (stuck if av["method"] == "cbf" else "")
+        )
     if s.get("cause"):
         lines.append(f"  why: {s['cause']}")
     lines.append("  uav   T0_s   t_arrive_s  r_at_first_m")

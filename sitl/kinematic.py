@@ -195,6 +195,9 @@ def run(
     active = np.ones(n, bool)
     reason = [""] * n
     steered_s = np.zeros(n)  # how long the filter overrode each one's rate in its monitor's window
+    steered_total_s = np.zeros(n)  # ... in the whole flight
+    infeasible_ticks = 0  # UAV-ticks on which no rate met every constraint (cbf)
+    flown_s = 0.0  # UAV-seconds commanded (the control ticks of the UAVs still flying)
     inside = np.hypot(x0 - xt, y0 - yt) <= radius
     counts = np.zeros(n, bool)
     t_arrive = np.full(n, np.nan)
@@ -234,11 +237,12 @@ def run(
             omega, value, new_state, cnt = step(obs, nmax, state, lcfg)
             if av.enabled and av.method == "paper":
                 trig = avoidance.triggered(xm, ym, thm, v_cmd, rho, av.disk_radius_m, av.trigger_distance_m, active)
+                steered_total_s += np.where(trig & active & (omega != wbar), hold_s, 0.0)
                 omega = np.where(trig, wbar, omega)
             elif av.enabled:
                 horizon = cbf.horizon(new_state.deadline_s - now, ccfg)
                 asked = omega
-                omega, drop = _safe_rate(
+                omega, drop, stuck = _safe_rate(
                     omega,
                     xm,
                     ym,
@@ -256,9 +260,13 @@ def run(
                     np.broadcast_to(new_state.absorbing, (n,)),
                     None if box is None else box.walls_m,
                 )
-                steered_s += np.where(active & (np.abs(omega - asked) > 1e-9), hold_s, 0.0)
+                steered = np.where(active & (np.abs(omega - asked) > 1e-9), hold_s, 0.0)
+                steered_s += steered
+                steered_total_s += steered
+                infeasible_ticks += int(np.count_nonzero(stuck & active))
             if av.enabled:  # the law's model of the vehicle follows the rate that was sent
                 new_state = replace(new_state, omega_cmd=omega)
+                flown_s += hold_s * int(np.count_nonzero(active))
             # Arrived UAVs keep their memory and their last broadcast, and stop commanding.
             window_before = state.watch_s
             state = _merge(state, new_state, active)
@@ -426,6 +434,13 @@ def run(
         summary["ok"] = False
         if not summary["cause"] or summary["cause"] == "ok":
             summary["cause"] = f"{sep_stats.pairs} pairs closer than 2 r_c = {sep_stats.safe_m:g} m"
+    if av.enabled:  # how much the filter (or the paper's rule) flew instead of the law
+        summary["avoidance"] = {
+            "method": av.method,
+            "steered_s": float(steered_total_s.sum()),
+            "flown_s": flown_s,
+            "infeasible_ticks": infeasible_ticks,
+        }
     summary["flags"] = flags(summary)
     return SimResult(summary, hist, k + 1, robot_steps)
 
@@ -670,17 +685,18 @@ def _safe_rate(
     period_s: float,
     yielding: np.ndarray,
     walls_m: tuple[float, float, float, float] | None,
-) -> tuple[np.ndarray, cbf.DropBack]:
-    """The law's rates through the barrier filter, every UAV seeing the others within reach.
-    ``drop``: the filter's drop-back state, returned for the next tick (none where not flying);
+) -> tuple[np.ndarray, cbf.DropBack, np.ndarray]:
+    """The law's rates through the barrier filter, every UAV seeing the others within reach, and
+    where no rate met every constraint. ``drop``: the filter's drop-back state, returned for the
+    next tick (none where not flying);
     ``period_s`` the time since the last tick; ``yielding``: the UAVs the law has losing time;
     ``walls_m``: the arena (None: none), whose walls the filter keeps clear of too."""
     i, j, _ = close_pairs(xm, ym, reach_m)
     if i.size == 0 and walls_m is None:
-        return omega, cbf.DropBack.none(len(xm))
+        return omega, cbf.DropBack.none(len(xm)), np.zeros(len(xm), bool)
     idx, valid = cbf.slots(len(xm), i, j)
     vx, vy = plant.v1, plant.v2
-    safe, _, _, new = cbf.filter_rate(
+    safe, _, infeasible, new = cbf.filter_rate(
         omega,
         xm,
         ym,
@@ -707,7 +723,7 @@ def _safe_rate(
     flying = cbf.DropBack(
         np.where(active, new.sign, 0.0), np.where(active, new.partner, -1), np.where(active, new.held_s, 0.0)
     )
-    return np.where(active, safe, omega), flying
+    return np.where(active, safe, omega), flying, np.asarray(infeasible, bool) & active
 
 
 def failure_cause(reasons: list[str], spread_s: float | None, tolerance_s: float, ids: list[int]) -> str:

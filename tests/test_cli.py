@@ -32,7 +32,7 @@ KEYS = {
     "plant",
     "flags",
     "uavs",
-}  # every key the README's `--json` paragraph names
+}  # every key the README's `--json` paragraph names (and `avoidance` where it is on)
 
 
 def companion(*args: str) -> subprocess.CompletedProcess:
@@ -126,12 +126,24 @@ def test_sim_writes_each_uavs_flight_log_that_the_companions_readers_read(tmp_pa
     assert p.returncode == 1
     assert "\n  why: UAV 1: no arrival by sim.t_max_s = 2 s" in p.stdout, p.stdout  # the one line, on screen
     assert "closest pair " in p.stdout and "(2 r_c = 1 m): 0 pairs closer" in p.stdout, p.stdout
+    assert "avoidance" not in p.stdout  # off in table1_set2: nothing to say
     end = outcome(tmp_path / "no" / "uav1.csv")
     assert not end.arrived and end.state == "abort" and end.reason == "no arrival by sim.t_max_s = 2 s"
 
     big = ["--set", "generator.n=201", "--logs", str(tmp_path / "big")]
     p = companion("sim", str(CONFIGS / "sim2_random50.toml"), *big)
     assert p.returncode == 2 and "at most 200 UAVs" in p.stderr and "Traceback" not in p.stderr
+
+
+def test_an_avoidance_run_says_how_much_the_filter_flew() -> None:
+    """crossing6 (avoidance on): the filter overrides the law for part of the flight, and says so,
+    in the JSON and on screen; the figures are consistent (a share of the UAV-seconds flown)."""
+    p = companion("sim", str(CONFIGS / "crossing6.toml"), "--json")
+    av = json.loads(p.stdout)["avoidance"]
+    assert av["method"] == "cbf" and 0.0 < av["steered_s"] < av["flown_s"], av
+    assert 6 * 10.0 < av["flown_s"] < 6 * 30.0 and av["infeasible_ticks"] >= 0, av
+    human = companion("sim", str(CONFIGS / "crossing6.toml")).stdout
+    assert f"avoidance cbf: steered {av['steered_s']:.1f} of {av['flown_s']:.1f} UAV-seconds flown" in human, human
 
 
 def test_bench_prints_figures() -> None:
