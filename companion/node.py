@@ -611,7 +611,6 @@ class Node:
             window_before = lstate.watch_s
             omega, value, lstate, counts = step(obs, nmax, lstate, lcfg)
             if self.ccfg is not None:
-                asked = float(omega)
                 omega = self._avoid(
                     float(omega),
                     x_now,
@@ -623,7 +622,6 @@ class Node:
                     bool(lstate.absorbing),
                 )
                 lstate = replace(lstate, omega_cmd=omega)  # the law's model follows what was sent
-                self.steered_s += held_s if abs(omega - asked) > 1e-9 else 0.0
             omega_prev = float(omega)
             if now_epoch_s - start_epoch >= next_ident_log:
                 next_ident_log += 5.0
@@ -783,6 +781,7 @@ class Node:
         self.drop_back = drop
         if bool(active[0]):
             self.avoid_ticks += 1
+            self.steered_s += period_s  # (the convergence monitor's line says how long, in its window)
             self.avoid_infeasible += int(bool(infeasible[0]))
             if self.avoiding_since is None:
                 self.avoiding_since = now_s

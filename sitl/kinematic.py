@@ -241,8 +241,7 @@ def run(
                 omega = np.where(trig, wbar, omega)
             elif av.enabled:
                 horizon = cbf.horizon(new_state.deadline_s - now, ccfg)
-                asked = omega
-                omega, drop, stuck = _safe_rate(
+                omega, drop, steered, stuck = _safe_rate(
                     omega,
                     xm,
                     ym,
@@ -260,10 +259,10 @@ def run(
                     np.broadcast_to(new_state.absorbing, (n,)),
                     None if box is None else box.walls_m,
                 )
-                steered = np.where(active & (np.abs(omega - asked) > 1e-9), hold_s, 0.0)
+                steered = np.where(steered, hold_s, 0.0)
                 steered_s += steered
                 steered_total_s += steered
-                infeasible_ticks += int(np.count_nonzero(stuck & active))
+                infeasible_ticks += int(np.count_nonzero(stuck))
             if av.enabled:  # the law's model of the vehicle follows the rate that was sent
                 new_state = replace(new_state, omega_cmd=omega)
                 flown_s += hold_s * int(np.count_nonzero(active))
@@ -685,18 +684,19 @@ def _safe_rate(
     period_s: float,
     yielding: np.ndarray,
     walls_m: tuple[float, float, float, float] | None,
-) -> tuple[np.ndarray, cbf.DropBack, np.ndarray]:
-    """The law's rates through the barrier filter, every UAV seeing the others within reach, and
-    where no rate met every constraint. ``drop``: the filter's drop-back state, returned for the
-    next tick (none where not flying);
+) -> tuple[np.ndarray, cbf.DropBack, np.ndarray, np.ndarray]:
+    """The law's rates through the barrier filter, every UAV seeing the others within reach; where
+    the filter changed the law's rate, and where no rate met every constraint (flying UAVs only).
+    ``drop``: the filter's drop-back state, returned for the next tick (none where not flying);
     ``period_s`` the time since the last tick; ``yielding``: the UAVs the law has losing time;
     ``walls_m``: the arena (None: none), whose walls the filter keeps clear of too."""
     i, j, _ = close_pairs(xm, ym, reach_m)
     if i.size == 0 and walls_m is None:
-        return omega, cbf.DropBack.none(len(xm)), np.zeros(len(xm), bool)
+        none = np.zeros(len(xm), bool)
+        return omega, cbf.DropBack.none(len(xm)), none, none
     idx, valid = cbf.slots(len(xm), i, j)
     vx, vy = plant.v1, plant.v2
-    safe, _, infeasible, new = cbf.filter_rate(
+    safe, changed, infeasible, new = cbf.filter_rate(
         omega,
         xm,
         ym,
@@ -723,7 +723,7 @@ def _safe_rate(
     flying = cbf.DropBack(
         np.where(active, new.sign, 0.0), np.where(active, new.partner, -1), np.where(active, new.held_s, 0.0)
     )
-    return np.where(active, safe, omega), flying, np.asarray(infeasible, bool) & active
+    return np.where(active, safe, omega), flying, changed & active, infeasible & active
 
 
 def failure_cause(reasons: list[str], spread_s: float | None, tolerance_s: float, ids: list[int]) -> str:
