@@ -51,6 +51,8 @@ def _human(summary: dict) -> str:
         )
     if s.get("cause"):
         lines.append(f"  why: {s['cause']}")
+    elif s.get("crowded_holds"):
+        lines.append(f"  room to hold: {s['crowded_holds']} target pairs too close for both holding circles")
     lines.append("  uav   T0_s   t_arrive_s  r_at_first_m")
     for u in s["uavs"][:20]:
         lines.append(

@@ -440,6 +440,7 @@ def run(
             "flown_s": flown_s,
             "infeasible_ticks": infeasible_ticks,
         }
+    add_room_to_hold(summary, cfg)
     summary["flags"] = flags(summary)
     return SimResult(summary, hist, k + 1, robot_steps)
 
@@ -724,6 +725,16 @@ def _safe_rate(
         np.where(active, new.sign, 0.0), np.where(active, new.partner, -1), np.where(active, new.held_s, 0.0)
     )
     return np.where(active, safe, omega), flying, changed & active, infeasible & active
+
+
+def add_room_to_hold(summary: dict, cfg: MissionConfig) -> None:
+    """``crowded_holds`` (target pairs without room for both holding circles, with avoidance on)
+    and, for a run that is not ok, the one line on them appended to its cause: the first thing
+    to change when an early team waited in its own way (:meth:`MissionConfig.room_to_hold`)."""
+    summary["crowded_holds"] = len(cfg.crowded_holds())
+    note = cfg.room_to_hold()
+    if note and not summary["ok"]:
+        summary["cause"] = f"{summary['cause']}; {note}" if summary.get("cause") else note
 
 
 def failure_cause(reasons: list[str], spread_s: float | None, tolerance_s: float, ids: list[int]) -> str:

@@ -32,7 +32,7 @@ from companion.io.plots import plot_flight_logs
 from companion.report import flags
 
 from .fake_px4 import FakeConfig
-from .kinematic import Separation
+from .kinematic import Separation, add_room_to_hold
 from .progress import ProgressView, read_progress
 
 CONTROL_PORT_BASE = 14620  # fake instance i takes fault commands on UDP 127.0.0.1:14620+i
@@ -439,6 +439,7 @@ def summarise(cfg: MissionConfig, logs: list[Path], out: Path, uavs: list | None
     summary["spread_tolerance_s"] = cfg.mission.spread_tolerance_s
     summary["rejected"] = rejected_by_uav(cfg, out)
     summary["kinematic"] = comparison(cfg)
+    add_room_to_hold(summary, cfg)
     summary["flags"] = flags(summary)
     plots = plot_flight_logs([str(p) for p in logs], out, f"{cfg.mission.name} (SITL)", cfg.mission.arrival_radius_m)
     summary["plots"] = [str(p) for p in plots]

@@ -287,6 +287,22 @@ def test_close_pairs_agrees_with_the_distance_matrix() -> None:
     assert np.allclose(np.sort(d), np.sort(full[iu, ju]))
 
 
+def test_holding_overlaps_are_the_pairs_whose_circles_and_berth_meet() -> None:
+    """Each pair's need is its own: both circles' radii and the berth; brute force agrees."""
+    from companion.core.metrics import holding_overlaps
+
+    i, j, d, need = holding_overlaps(np.array([0.0, 4.0, 10.0]), np.zeros(3), np.array([1.5, 2.0, 1.0]), 1.1)
+    assert (i.tolist(), j.tolist()) == ([0], [1]) and d[0] == 4.0 and need[0] == pytest.approx(4.6)
+    rng = np.random.default_rng(5)
+    x, y, hold = rng.uniform(0, 40, 300), rng.uniform(0, 40, 300), rng.uniform(0.5, 2.5, 300)
+    i, j, d, need = holding_overlaps(x, y, hold, 1.1)
+    full = np.hypot(x[:, None] - x[None, :], y[:, None] - y[None, :])
+    iu, ju = np.nonzero(np.triu(full < hold[:, None] + hold[None, :] + 1.1, 1))
+    assert sorted(zip(i.tolist(), j.tolist(), strict=True)) == sorted(zip(iu.tolist(), ju.tolist(), strict=True))
+    assert len(iu) > 0 and np.all(d < need)
+    assert holding_overlaps(np.zeros(1), np.zeros(1), np.ones(1), 1.1)[0].size == 0
+
+
 @pytest.mark.parametrize("n", [40, 400])
 def test_separation_misses_no_close_pair_between_its_searches(n: int) -> None:
     """The Verlet list searches only when someone moved half a safe distance; every step it must
@@ -312,8 +328,10 @@ def test_separation_misses_no_close_pair_between_its_searches(n: int) -> None:
         assert p["d_m"] == pytest.approx(best[(p["i"], p["j"])], abs=1e-12)
 
 
-@pytest.mark.parametrize("name", ["crossing6"])
+@pytest.mark.parametrize("name", ["crossing6", "crossing10", "crossing20"])
 def test_crossing_missions_keep_apart_and_arrive_together(name: str) -> None:
+    """The shipped crossing missions (targets 6.1 m apart: room for two holding circles) with the
+    filter: all arrive together, no pair under 2 r_c; without it the traffic comes closer."""
     from pathlib import Path
 
     from sitl.kinematic import run

@@ -27,6 +27,7 @@ KEYS = {
     "safe_separation_m",
     "pairs_closer_than_2rc",
     "close_pairs",
+    "crowded_holds",
     "cause",
     "left_arena",
     "plant",
@@ -139,9 +140,11 @@ def test_an_avoidance_run_says_how_much_the_filter_flew() -> None:
     """crossing6 (avoidance on): the filter overrides the law for part of the flight, and says so,
     in the JSON and on screen; the figures are consistent (a share of the UAV-seconds flown)."""
     p = companion("sim", str(CONFIGS / "crossing6.toml"), "--json")
-    av = json.loads(p.stdout)["avoidance"]
+    s = json.loads(p.stdout)
+    av = s["avoidance"]
     assert av["method"] == "cbf" and 0.0 < av["steered_s"] < av["flown_s"], av
-    assert 6 * 10.0 < av["flown_s"] < 6 * 30.0 and av["infeasible_ticks"] >= 0, av
+    # each of the six flew until the team arrived (together: t* to the last arrival)
+    assert 6 * s["t_first_s"] - 0.5 < av["flown_s"] < 6 * s["t_last_s"] + 0.5 and av["infeasible_ticks"] >= 0, av
     human = companion("sim", str(CONFIGS / "crossing6.toml")).stdout
     assert f"avoidance cbf: steered {av['steered_s']:.1f} of {av['flown_s']:.1f} UAV-seconds flown" in human, human
 

@@ -162,3 +162,25 @@ def test_the_one_line_cause_names_the_uav_that_raised_the_deadline_first() -> No
     line = failure_cause([theirs, theirs, theirs, own], None, 0.1, [1, 2, 3, 4])
     assert line.startswith(f"UAV 4: {own}; UAV 1: {theirs}"), line
     assert line.endswith("; and 1 more"), line
+
+
+def test_a_team_without_room_to_hold_is_told_so_in_its_one_line_cause() -> None:
+    """crossing10 with its targets 3 m apart (the holding circles of 2.5 rho meet, with the
+    filter's berth): a run that is not ok ends its cause with the crowded pairs, closest first;
+    the shipped spacing (6.1 m) has none, and its failed run (cut short) does not mention them."""
+    dense = load(CONFIGS / "crossing10.toml", ["generator.min_spacing_m=3.0", "sim.t_max_s=15"])
+    pairs = dense.crowded_holds()
+    assert pairs and pairs[0][2] < pairs[0][3] and all(p[2] - p[3] >= pairs[0][2] - pairs[0][3] for p in pairs)
+    s = run(dense, record=False).summary
+    assert not s["ok"] and s["crowded_holds"] == len(pairs)
+    a, b, d, _ = pairs[0]
+    assert s["cause"].endswith(
+        f"target pairs too close for both holding circles (closest: UAVs {a} and {b}, {d:.2f} m"
+        f" apart where {pairs[0][3]:.2f} m keeps them clear)"
+    ), s["cause"]
+    spaced = load(CONFIGS / "crossing10.toml", ["sim.t_max_s=15"])
+    assert spaced.crowded_holds() == []
+    s = run(spaced, record=False).summary
+    assert not s["ok"] and s["crowded_holds"] == 0 and "holding circles" not in s["cause"]
+    off = load(CONFIGS / "crossing10.toml", ["generator.min_spacing_m=3.0", "avoidance.enabled=false"])
+    assert off.crowded_holds() == []  # without avoidance nobody negotiates: the figure is the separation

@@ -191,7 +191,7 @@ def _targets_apart(cfg: MissionConfig) -> None:
 
     from companion.core.metrics import close_pairs
 
-    keep_m = 2.0 * a.disk_radius_m + (a.margin_m if a.method == "cbf" else 0.0)
+    keep_m = a.keep_m()
     tx = np.array([u.target_x_m for u in cfg.uavs])
     ty = np.array([u.target_y_m for u in cfg.uavs])
     i, j, d = close_pairs(tx, ty, keep_m - 1e-6)  # (exactly that far: they only touch)

@@ -215,6 +215,10 @@ class Avoidance:
         low=0.0,
     )
 
+    def keep_m(self) -> float:
+        """How far apart it keeps two UAVs: 2 r_c, and the barrier filter's ``margin_m`` on top."""
+        return 2.0 * self.disk_radius_m + (self.margin_m if self.method == "cbf" else 0.0)
+
 
 @dataclass(frozen=True)
 class Flight:
@@ -415,6 +419,37 @@ class MissionConfig:
             pick(a.y_min_m, min(ys) - margin),
             pick(a.y_max_m, max(ys) + margin),
             pick(a.z_max_m, self.mission.altitude_m + 2.0),
+        )
+
+    def crowded_holds(self) -> list[tuple[int, int, float, float]]:
+        """With avoidance on, the target pairs without room for both holding patterns, as (UAV id,
+        UAV id, distance, the distance that clears them), the most crowded first
+        (:func:`companion.core.metrics.holding_overlaps`). Such a mission can be flown (crossing6
+        with targets 3 m apart and circles of up to 2.5 m mostly is), but where the team has time
+        to lose its early UAVs wait in each other's way and the deadline may recede for good."""
+        if not self.avoidance.enabled or self.n < 2:
+            return []
+        import numpy as np
+
+        from companion.core.metrics import holding_overlaps
+
+        hold = np.array([self.control.loiter_radius_rho * u.rho_m for u in self.uavs])
+        tx = np.array([u.target_x_m for u in self.uavs])
+        ty = np.array([u.target_y_m for u in self.uavs])
+        i, j, d, need = holding_overlaps(tx, ty, hold, self.avoidance.keep_m())
+        order = np.argsort(d - need)
+        ids = [u.id for u in self.uavs]
+        return [(ids[i[k]], ids[j[k]], float(d[k]), float(need[k])) for k in order]
+
+    def room_to_hold(self) -> str:
+        """One line on :meth:`crowded_holds` ('' when every target has room)."""
+        pairs = self.crowded_holds()
+        if not pairs:
+            return ""
+        a, b, d, need = pairs[0]
+        return (
+            f"{len(pairs)} target pairs too close for both holding circles (closest: UAVs {a} and {b},"
+            f" {d:.2f} m apart where {need:.2f} m keeps them clear)"
         )
 
     def runup_bounds(self) -> list[tuple[float, float]]:

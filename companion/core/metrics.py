@@ -106,3 +106,25 @@ def close_pairs(x_m: np.ndarray, y_m: np.ndarray, within_m: float) -> tuple[np.n
     if not ii:
         return np.zeros(0, int), np.zeros(0, int), np.zeros(0)
     return np.concatenate(ii), np.concatenate(jj), np.concatenate(dd)
+
+
+def holding_overlaps(
+    x_m: np.ndarray, y_m: np.ndarray, hold_radius_m: np.ndarray, keep_m: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Pairs of targets (i < j) without room for both holding patterns: (i, j, d_m, need_m).
+
+    A constant-speed UAV with time to lose cannot stop: it waits on a circle of
+    ``hold_radius_m`` round its target (the law's holding pattern). Two UAVs waiting at once,
+    each the centre of a disk, stay apart without a single swerve only if their targets are
+    ``need_m = hold_i + hold_j + keep_m`` apart. Closer, the two circles meet: the filter makes
+    the pair negotiate every lap, each swerve costs the swerver time, its raise gives the whole
+    team more time to lose, and the team circles on (crossing missions with targets 3 m apart and
+    circles of 2.5 m: 20 UAVs ended `not converging` in most seeds; 6.1 m apart, they arrive).
+    """
+    hold = np.asarray(hold_radius_m, float)
+    if hold.size < 2:
+        return np.zeros(0, int), np.zeros(0, int), np.zeros(0), np.zeros(0)
+    i, j, d = close_pairs(x_m, y_m, 2.0 * float(hold.max()) + keep_m)
+    need = hold[i] + hold[j] + keep_m
+    short = d < need - 1e-9
+    return i[short], j[short], d[short], need[short]
