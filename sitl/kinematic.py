@@ -731,8 +731,9 @@ def add_room_to_hold(summary: dict, cfg: MissionConfig) -> None:
     """``crowded_holds`` (target pairs without room for both holding circles, with avoidance on)
     and, for a run that is not ok, the one line on them appended to its cause: the first thing
     to change when an early team waited in its own way (:meth:`MissionConfig.room_to_hold`)."""
-    summary["crowded_holds"] = len(cfg.crowded_holds())
-    note = cfg.room_to_hold()
+    pairs = cfg.crowded_holds()
+    summary["crowded_holds"] = len(pairs)
+    note = cfg.room_to_hold(pairs)
     if note and not summary["ok"]:
         summary["cause"] = f"{summary['cause']}; {note}" if summary.get("cause") else note
 

@@ -441,9 +441,10 @@ class MissionConfig:
         ids = [u.id for u in self.uavs]
         return [(ids[i[k]], ids[j[k]], float(d[k]), float(need[k])) for k in order]
 
-    def room_to_hold(self) -> str:
-        """One line on :meth:`crowded_holds` ('' when every target has room)."""
-        pairs = self.crowded_holds()
+    def room_to_hold(self, pairs: list[tuple[int, int, float, float]] | None = None) -> str:
+        """One line on :meth:`crowded_holds` ('' when every target has room); ``pairs``: its
+        result, if the caller has it already."""
+        pairs = self.crowded_holds() if pairs is None else pairs
         if not pairs:
             return ""
         a, b, d, need = pairs[0]
