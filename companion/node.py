@@ -720,7 +720,7 @@ class Node:
         said turn rate (a flying one's; the filter counts it in dh/dt).
 
         A member that flies is predicted along its velocity, with its age (older than the
-        filter's ``stale_after_s`` it takes no share and the margin widens); one that arrived
+        filter's ``stale_after_s`` it is an obstacle and the margin widens); one that arrived
         holds its position (age 0, an obstacle that does not move); one that withdrew (pilot,
         abort) is an obstacle of growing margin until its position is ``TRAFFIC_FORGET_S`` old. An
         arrived member is never forgotten: it holds or has landed there, whether its companion

@@ -102,7 +102,7 @@ def test_head_on_both_turn_right_and_pass() -> None:
     a, b, _ = cbf.constraints(
         np.array([0.0]), np.array([0.0]), np.array([0.0]), np.array([1.0]),
         np.array([[3.0]]), np.array([[0.0]]), np.array([[-1.0]]), np.array([[0.0]]),
-        np.array([[1.1]]), np.array([[0.5]]), np.array([[True]]), cbf.CbfConfig(),
+        np.array([[1.1]]), np.array([[True]]), cbf.CbfConfig(),
     )  # fmt: skip
     assert a[0, 0] < 0 and b[0, 0] > 0  # omega <= b / a < 0: turn right
 
@@ -140,21 +140,23 @@ def test_infeasible_squeezed_turns_right_short_of_rate_turns_the_asked_way() -> 
 
 
 def test_infeasible_a_constraint_due_within_due_s_comes_first() -> None:
-    """Something due within ``due_s``: the constraints are met most urgent first, each narrowing the
-    interval, the rate the end nearest the first one that would empty it."""
-    wbar = np.ones(5)
+    """Something due within ``due_s``, or leading the next by that: the constraints are met most
+    urgent first, each narrowing the interval, the rate the end nearest the first one that would
+    empty it."""
     # rows 0, 1: one neighbour needs omega >= 0.5, another omega <= -0.2; the one due first is met
     # and the rate is as close to the other as that allows (the roundabout would turn row 0 right).
     # Row 2: a wall (-inf) before a neighbour. Rows 3, 4 (the flicker of crossing6 seed 12): a
     # neighbour due in 0.2 s asks for more than the rate limit; a far one, satisfied straight on
     # (omega <= 0.33), is in the set or out of it: the turn is the same, left at full rate (the
     # roundabout turned it right whenever the far one was in: full left and full right by turns).
-    a = np.array([[4.0, -1.0], [4.0, -1.0], [4.0, -1.0], [1.0, -3.0], [1.0, 0.0]])
-    b = np.array([[2.0, 0.2], [2.0, 0.2], [2.0, 0.2], [2.6, -1.0], [2.6, -np.inf]])
-    urgency = np.array([[0.4, 1.0], [1.0, 0.4], [0.1, -np.inf], [0.2, 1.9], [0.2, np.inf]])
-    omega, infeasible = cbf.solve(np.zeros(5), a, b, wbar, urgency, due_s=0.5)
+    # Row 5 (crossing6 seed 13): neither due yet, but the first leads the other by more than
+    # due_s: it is met first (the roundabout turned the UAV against it until it was due, too late)
+    a = np.array([[4.0, -1.0], [4.0, -1.0], [4.0, -1.0], [1.0, -3.0], [1.0, 0.0], [4.0, -1.0]])
+    b = np.array([[2.0, 0.2], [2.0, 0.2], [2.0, 0.2], [2.6, -1.0], [2.6, -np.inf], [2.0, 0.2]])
+    urgency = np.array([[0.4, 1.0], [1.0, 0.4], [0.1, -np.inf], [0.2, 1.9], [0.2, np.inf], [1.2, 2.0]])
+    omega, infeasible = cbf.solve(np.zeros(6), a, b, np.ones(6), urgency, due_s=0.5)
     assert infeasible.all()
-    assert omega.tolist() == [0.5, -0.2, -0.2, 1.0, 1.0]
+    assert omega.tolist() == [0.5, -0.2, -0.2, 1.0, 1.0, 0.5]
     # urgency: seconds to the safety disc flying straight; not closing, never
     t = cbf.urgency(np.array([[3.0, 3.0]]), np.zeros((1, 2)), np.array([[-2.0, 1.0]]), np.zeros((1, 2)), 1.0)
     assert t[0, 0] == pytest.approx(1.0) and t[0, 1] == np.inf
@@ -183,23 +185,28 @@ def test_eight_in_a_circle_to_the_antipodes() -> None:
 
 
 def test_the_overtaker_gives_way_and_the_overtaken_stands_on() -> None:
-    # shares: 1 for the one behind, 0 for the one ahead (same way), 1 each when crossing
-    s = cbf.shares(
+    # stands on (keeps 2 r_c only): the one ahead (same way), not the one behind; neither when
+    # crossing; nor a neighbour that does not take part (an obstacle: we always give way)
+    s = cbf.stands_on(
         np.array([[2.0], [-2.0]]), np.array([[0.0], [0.0]]), np.array([[0.0], [0.0]]),
         np.array([[0.0], [0.0]]), np.array([[True], [True]]),
     )  # fmt: skip
-    assert s[:, 0].tolist() == [1.0, 0.0]
-    crossing = cbf.shares(
+    assert s[:, 0].tolist() == [False, True]
+    crossing = cbf.stands_on(
         np.array([[2.0]]), np.array([[2.0]]), np.array([[0.0]]), np.array([[math.pi]]), np.array([[True]])
     )
-    assert crossing[0, 0] == 1.0
-    # abreast, the other a hair behind: not overtaking, so both take the whole share (and the
-    # abreast rule, cbf.stands_on, lets the one with the other on its left close to 2 r_c only)
-    abreast = cbf.shares(
+    assert not crossing[0, 0]
+    obstacle = cbf.stands_on(
+        np.array([[-2.0]]), np.array([[0.0]]), np.array([[0.0]]), np.array([[0.0]]), np.array([[False]])
+    )
+    assert not obstacle[0, 0]
+    # abreast, the other a hair behind: not overtaking, so the abreast rule decides: the one
+    # with the other on its left (the first, the other 0.83 m north of it) stands on
+    abreast = cbf.stands_on(
         np.array([[0.011], [-0.011]]), np.array([[0.833], [-0.833]]), np.array([[0.054], [-0.0008]]),
         np.array([[-0.0008], [0.054]]), np.array([[True], [True]]),
     )  # fmt: skip
-    assert abreast[:, 0].tolist() == [1.0, 1.0]
+    assert abreast[:, 0].tolist() == [True, False]
     sep, done, pos = fly([(-6, 0, 0), (-3, 0, 0)], [(8, 0), (4, 0)], [1.0, 0.4], 1.5, t_s=30.0)
     assert done.all() and sep >= 2 * R_C - 0.05, sep
 
@@ -226,12 +233,43 @@ def test_abreast_on_a_lagged_turn_the_give_way_drops_back_and_crosses_behind(lag
         sep, done, _ = fly([(0, gap / 2, 0), (0, -gap / 2, 0)], [(12, -3), (12, 3)], 1.0, 1.0, t_s=40, lag_s=lag_s)
         assert done.all(), (lag_s, gap)
         assert sep >= 2 * R_C, (lag_s, gap, sep)
-    # the scenario is the deadlock: without the memory (and the turns said), at 0.1 s the pair is
-    # held abreast past its targets
+    # the scenario is the deadlock: without the memory (and the turns said), at 0.1 s the give-way
+    # one is held abreast past its target (the stand-on one, which keeps only 2 r_c, gets by)
     _, done, pos = fly(
         [(0, 0.75, 0), (0, -0.75, 0)], [(12, -3), (12, 3)], 1.0, 1.0, t_s=40, lag_s=0.1, memory=False, said_turns=False
     )
-    assert not done.any() and (pos[:, 0] > 14.0).all(), pos
+    assert not done.all() and (pos[~done, 0] > 13.0).all(), pos
+
+
+def test_the_drop_back_lasts_until_it_is_behind_the_ones_it_turns_from() -> None:
+    """A UAV dropping back (turning left, away from its partner on its right) keeps turning until
+    it is a safety distance behind the partner (within reach, however far: crossing20 seed 22,
+    released at ``drop_back_m`` it wove beside the partner), and behind a near one on the side it
+    turns from; not for a near one on the side it turns to (crossing20 seed 1: it turned into that
+    one and flew straight for 12 s)."""
+    cfg = cbf.CbfConfig()
+    one = lambda *z: np.array([z], float)  # noqa: E731 - a (1, 2) neighbour array
+
+    def kept(partner, other, partner_in_reach=True) -> bool:
+        """Slot 0: the partner (id 7), slot 1 another (id 3), each (x, y) [m]; all head east."""
+        (px0, py0), (px1, py1) = partner, other
+        state = cbf.DropBack(np.array([1.0]), np.array([7]), np.zeros(1))
+        b = one(-1.0 if partner_in_reach else -np.inf, -1.0)
+        _, new = cbf.drop_back(
+            state, np.array([[7, 3]]), np.zeros(1), one(1.0, 1.0), b, one(px0, px1), one(py0, py1),
+            np.zeros((1, 2)), np.ones((1, 2), bool), one(py0 > 0, py1 > 0).astype(bool),
+            np.ones((1, 2), bool), np.ones(1), cfg, 0.02, np.full((1, 2), 2 * R_C + cfg.margin_m),
+        )  # fmt: skip
+        return bool(new.sign[0] == 1.0)
+
+    far = (30.0, 30.0)  # well ahead of it: this UAV is in its stern sector
+    assert cfg.drop_back_m < 1.8
+    assert kept((0.2, -1.8), far)  # the partner abreast 1.8 m to the right: still beside it
+    assert kept((0.8, -1.8), far)  # 0.8 m ahead (in its stern sector): turning in would cut its disc
+    assert not kept((2.0, -1.8), far)  # the partner 2 m ahead: this UAV is behind it
+    assert not kept((0.2, -1.8), far, partner_in_reach=False)  # the partner out of the pair test's reach
+    assert kept(far, (0.2, -1.2))  # a near one on the right (the side it turns from), abreast
+    assert not kept(far, (0.2, 1.2))  # a near one on the left (the side it turns to)
 
 
 def test_abreast_the_one_with_the_other_on_its_right_gives_way() -> None:
@@ -379,7 +417,7 @@ def test_the_neighbours_said_turn_counts_and_abreast_only_where_it_tightens() ->
         _, _, abreast, _ = cbf._encounter(px, py, np.zeros((1, 1)), hj)
         _, b, _ = cbf.constraints(
             np.zeros(1), np.zeros(1), np.zeros(1), np.ones(1), px, py, np.cos(hj), np.sin(hj),
-            one(2 * R_C + 0.1), one(1.0), np.ones((1, 1), bool), cbf.CbfConfig(), None, one(turn), abreast,
+            one(2 * R_C + 0.1), np.ones((1, 1), bool), cbf.CbfConfig(), None, one(turn), abreast,
         )  # fmt: skip
         return float(b[0, 0])
 

@@ -203,8 +203,9 @@ class Avoidance:
     )
     drop_back_m: float = doc(
         1.6,
-        "`cbf`: a give-way UAV abreast of another closer than this, held off its turn towards it,"
-        " turns away until it is behind the other, then crosses its wake (0: never)",
+        "`cbf`: a give-way UAV going the same way as another (abreast with it on its right, or"
+        " overtaking it) closer than this, held off its turn towards it, turns away until it is"
+        " behind the other, then crosses its wake (0: never)",
         low=0.0,
     )
     drop_back_after_s: float = doc(0.2, "`cbf`: ... once held off its turn this long without a break", low=0.0)

@@ -18,45 +18,56 @@ i's heading),
     dh/dt = 2 <m, u> + 2 t* <m, a_j - a_i>
 
 and the barrier condition dh/dt >= -gamma h is linear in omega_i (the turn's effect weighed at
-least ``min_lookahead_s`` ahead: at t* = 0 it would vanish). Each UAV enforces its share
-``alpha`` of it, assuming its neighbour enforces the rest:
+least ``min_lookahead_s`` ahead: at t* = 0 it would vanish). Each UAV enforces all of it
+(ORCA's reciprocal halves fail as soon as the neighbour is held by a third UAV: measured, the
+crossing missions came 2x closer):
 
-    -2 t* v_i <m, n_i> omega_i >= -alpha (2 <m, u> + gamma h)
+    -2 t* v_i <m, n_i> omega_i >= -(2 <m, u> + gamma h)
 
 and the filtered rate is the one closest to the law's among those that satisfy every
 constraint and the rate limit: a one-dimensional QP solved exactly (an interval).
 
-Right of way, deterministic, so that symmetric encounters do not deadlock:
-- head-on and crossing: each takes the whole constraint (ORCA's reciprocal halves fail as soon
-  as the neighbour is held by a third UAV: measured, the crossing missions came 2x closer), and
-  where the constraint gives no direction (exactly head-on, the gradient vanishes) both turn
-  right (clockwise), as ships do (COLREG rule 14);
+Right of way, deterministic, so that symmetric encounters do not deadlock. It decides only the
+berth: the give-way UAV keeps 2 r_c + margin, the stand-on one only 2 r_c (:func:`stands_on`),
+so it may close into the other's margin and so pushes it aside, and the promise (2 r_c) still
+binds both:
+- head-on and crossing: both give way, and where the constraint gives no direction (exactly
+  head-on, the gradient vanishes) both turn right (clockwise), as ships do (COLREG rule 14);
 - overtaking (the other is ahead within +-67.5 deg of our heading and we are behind it): the
-  overtaker gives way with the whole share, the overtaken stands on (rule 13);
+  overtaker gives way, the overtaken stands on (rule 13). The overtaken one once ignored the
+  pair altogether; an overtaker squeezed by a third UAV on its other side could not give way and
+  closed to 0.66 m on it (crossing20 seed 1);
 - abreast (the same way, neither overtaking): the one that has the other on its right gives
-  way (rule 15) and keeps 2 r_c + margin; the other stands on and keeps only 2 r_c
-  (:func:`stands_on`). With equal barriers a pair side by side, each wanting to turn towards a
-  target beyond the other, was held parallel for ever (both at their barrier, straight ahead the
-  rate closest to the law's): now the stand-on one may close into the other's margin and so
-  pushes it aside, and the promise (2 r_c) still binds both;
+  way (rule 15), the other stands on. With equal berths a pair side by side, each wanting to
+  turn towards a target beyond the other, was held parallel for ever (both at their barrier,
+  straight ahead the rate closest to the law's);
 - a neighbour that does not take part (arrived, hovering, stopped, withdrawn, or known only by a
-  stale prediction) takes no share: we take it all, with the margin widened by its age.
+  stale prediction) is an obstacle: we give way, with the margin widened by its age.
 
-Dropping back (:func:`drop_back`), the one manoeuvre with a memory. Through a response lag of
-0.2 s the stand-on UAV's push no longer moves the give-way one aside: a pair abreast about 1 m
-apart, each wanting to turn towards a target beyond the other, flew side by side for 17 s until
-one left the arena (measured, ``sim3_crossing``). A barrier only says what not to do now, and a
-give-way UAV that turned away only on the ticks its turn was forbidden alternated tick by tick,
-which through the lag is flying straight on. So a give-way UAV abreast within ``drop_back_m``
-whose law's turn towards the other that pair's constraint has forbidden for
-``drop_back_after_s`` turns away at full rate, and keeps turning away while any neighbour
-within ``drop_back_m`` is not yet ahead of it along its own heading (has it in its stern
-sector); then it flies the law again and crosses the other's wake, or, still beside it, starts
-again. The wait keeps the passing blocks of a crossing from starting it (at once, the six-UAV
-crossing mission took 1.57 x its lower bound; 1.05 after 0.2 s). Kept only until the UAV that
-started it was behind or out of reach, over 12 crossing missions 8 arrived whole instead of
-11. It is a nominal rate, not a command: the constraints still bind it. The caller keeps the
-state (:class:`DropBack`); a caller that keeps none gets the filter without it.
+Dropping back (:func:`drop_back`), the one manoeuvre with a memory. Through a response lag of 0.2 s
+the stand-on UAV's push no longer moves the give-way one aside: a pair abreast about 1 m apart,
+each wanting to turn towards a target beyond the other, flew side by side for 17 s until one left
+the arena (measured, ``sim3_crossing``). A barrier only says what not to do now, and a give-way UAV
+that turned away only on the ticks its turn was forbidden alternated tick by tick, which through
+the lag is flying straight on. So a give-way UAV going the same way as another (abreast with it on
+its right, or overtaking it) within ``drop_back_m`` whose law's turn towards the other that pair's
+constraint has forbidden for ``drop_back_after_s`` turns away at full rate, and keeps turning away
+until it is behind the ones it turns from: while the UAV whose block started it, within the pair
+test's reach, or any neighbour within ``drop_back_m`` on the side it turns from, is not yet a
+safety distance ahead of it along its own heading (turning in, it would cut into the other's disc,
+not cross its wake); then it flies the law again and crosses the other's wake, or, still beside it,
+starts again. The wait keeps the passing blocks of a crossing from starting it (at once, the
+six-UAV crossing mission took 1.57 x its lower bound; 1.05 after 0.2 s). Measured on the way there
+(crossing missions of 6-20 UAVs): kept only for the neighbours within ``drop_back_m``, a give-way
+UAV abreast of the one that blocked it stopped dropping back as soon as it was 1.6 m off, turned
+in, was blocked again, and so wove beside it until the deadline receded (`not converging`,
+crossing20 seed 22); kept for those on both sides, a UAV turned away into one on the other side,
+flew straight for 12 s (the turn forbidden) and penned the team's slowest UAV in (crossing20 seed
+1); kept for the one that started it alone, two crossing6 missions of 16 did not converge; ended
+once the other had it in its stern sector (112.5 deg off its bow, still abreast), a pair after a
+right-angle crossing flew on side by side 1 m apart (the tests). It is a nominal rate, not a
+command: the constraints still bind it. The caller keeps the state (:class:`DropBack`); a caller
+that keeps none gets the filter without it.
 
 The horizon tau ends at the team's deadline (:func:`horizon`): the team stops there, and flown on
 straight past their targets, two arriving UAVs look like a collision that will never happen.
@@ -82,9 +93,9 @@ Measured on the kinematic simulator, 32 disturbed crossing missions (6, 10, 20 U
 no pair under 2 r_c; with the said turns 25 and 19, and crossing10 in its own condition at
 ratio 1.19 instead of 1.60.
 
-The arena's walls (``walls_m``): each is the UAV's mirror image, a neighbour that takes no share
-and flies the UAV's reflected velocity (:func:`mirrors`), so the same barrier keeps half the
-safety distance from the wall; where no rate meets every constraint the wall comes first (it
+The arena's walls (``walls_m``): each is the UAV's mirror image, an obstacle that flies the
+UAV's reflected velocity (:func:`mirrors`), so the same barrier keeps half the safety distance
+from the wall; where no rate meets every constraint the wall comes first (it
 is always due: see "Limits"). Leaving the arena is a failure, and a swerve is where it would
 start: a UAV that a neighbour pushes along a wall, or a roundabout's right turn taken beside
 one (squeezed between a wall and a head-on neighbour, the turn took a UAV out to x = 6.1 m in
@@ -93,7 +104,8 @@ the tests).
 Limits: a constant-speed vehicle cannot stop, and the rate limit bounds what it can do. Where
 the constraints cannot all be met (``infeasible``) what decides is whether one of them is due:
 the pair, flown straight, inside its safety distance within ``min_lookahead_s`` (the time a
-turn needs to act; :func:`urgency`; a wall is always due).
+turn needs to act; :func:`urgency`; a wall is always due), or one that leads: due that long
+before the next one.
 
 - Nothing due: the roundabout. Squeezed between neighbours on both sides (one pair's
   constraint asks for a turn left, another's for a turn right), the UAV turns right at full
@@ -112,7 +124,10 @@ turn needs to act; :func:`urgency`; a wall is always due).
   decided too little: a UAV between two neighbours both about 2 s off turned against the law
   and the roundabout towards the one a tenth of a second nearer, and the crossings cost time
   (128 six-UAV crossing missions: 65 met every figure instead of 81, against 88 with the
-  two cases).
+  two cases). The one that leads is met first too: squeezed between a neighbour 1.2 s off and
+  another 2.0 s off, a UAV turned right round the roundabout, against the nearer one, for the
+  0.66 s until that one was due, and then no rate kept the pair apart (crossing6 seed 13:
+  0.88 m; 1.10 m now). A turn's time is what it takes to meet one before the other matters.
 
 From far enough apart (each needs about sqrt(2 rho r + r^2) to turn clear) a pair always can;
 packed tighter, no filter can promise it.
@@ -133,7 +148,6 @@ from companion.core import xp
 
 OVERTAKE_COS = math.cos(math.radians(67.5))  # COLREG's overtaking sector: 22.5 deg abaft the beam
 TIE_TOL = 0.05  # |gradient| below this fraction of |q| v: no direction of its own, turn right
-CROSSING_SHARE = 1.0  # each of a crossing pair takes the whole constraint (see the module docstring)
 
 
 @dataclass(frozen=True)
@@ -142,12 +156,12 @@ class CbfConfig:
 
     gamma_per_s: float = 1.0  # how fast h [m^2] may fall towards 0, per second (larger: later, harder swerves)
     margin_m: float = 0.1  # added to 2 r_c: the sampled loop and the response lag eat into it
-    stale_after_s: float = 0.5  # a neighbour's state older than this is a prediction: it takes no share
+    stale_after_s: float = 0.5  # a neighbour's state older than this is a prediction: an obstacle
     stale_growth_m_s: float = 1.0  # and the margin grows by (age - stale_after_s) x this
     range_s: float = 2.0  # tau: the horizon of the miss distance (pairs that could meet within it)
     min_lookahead_s: float = 0.5  # the time a turn needs to act: its effect on the miss distance is weighed at least
     # this far ahead, and where the constraints conflict, one due sooner is met first (module docstring, "Limits")
-    drop_back_m: float = 1.6  # a give-way UAV abreast closer than this, held off its turn, drops back (0: never)
+    drop_back_m: float = 1.6  # a give-way UAV (same way) closer than this, held off its turn, drops back (0: never)
     drop_back_after_s: float = 0.2  # ... once held off this long without a break
     yield_margin_m: float = 0.2  # added to the margin of a UAV with time to lose (see "Who swerves wide")
 
@@ -173,25 +187,6 @@ def _encounter(
     return overtaking, overtaken, abreast, ci * py - si * px > 0.0
 
 
-def shares(
-    px: np.ndarray,
-    py: np.ndarray,
-    heading_i: np.ndarray,
-    heading_j: np.ndarray,
-    cooperative: np.ndarray,
-    encounter: tuple[np.ndarray, ...] | None = None,
-) -> np.ndarray:
-    """This UAV's share of each pair's constraint: 1 (the whole), 0 when it is being overtaken.
-
-    ``px, py`` = p_j - p_i (N, K); headings of i (N, 1) and j (N, K); ``cooperative`` (N, K): the
-    neighbour runs the same filter now; ``encounter``: :func:`_encounter` of these, if the caller
-    has it already. An overtaken UAV (the other behind it, overtaking) gets 0.
-    """
-    overtaking, overtaken, _, _ = encounter or _encounter(px, py, heading_i, heading_j)
-    out = np.where(overtaking, 1.0, np.where(overtaken, 0.0, CROSSING_SHARE))
-    return np.where(cooperative, out, 1.0)
-
-
 def stands_on(
     px: np.ndarray,
     py: np.ndarray,
@@ -200,10 +195,16 @@ def stands_on(
     cooperative: np.ndarray,
     encounter: tuple[np.ndarray, ...] | None = None,
 ) -> np.ndarray:
-    """Abreast pairs: True where this UAV stands on (it has the other on its left: the other,
-    which has this one on its right, gives way). Same arguments as :func:`shares`."""
-    _, _, abreast, j_on_left = encounter or _encounter(px, py, heading_i, heading_j)
-    return cooperative & abreast & j_on_left
+    """True where this UAV stands on (keeps only 2 r_c; module docstring, "Right of way"): it is
+    being overtaken, or abreast with the other on its left (the other, which has this one on its
+    right, gives way).
+
+    ``px, py`` = p_j - p_i (N, K); headings of i (N, 1) and j (N, K); ``cooperative`` (N, K): the
+    neighbour runs the same filter now; ``encounter``: :func:`_encounter` of these, if the caller
+    has it already.
+    """
+    _, overtaken, abreast, j_on_left = encounter or _encounter(px, py, heading_i, heading_j)
+    return cooperative & ((abreast & j_on_left) | overtaken)
 
 
 def constraints(
@@ -216,7 +217,6 @@ def constraints(
     ovx_m_s: np.ndarray,
     ovy_m_s: np.ndarray,
     safety_m: np.ndarray,
-    share: np.ndarray,
     valid: np.ndarray,
     cfg: CbfConfig,
     horizon_s: np.ndarray | None = None,
@@ -249,9 +249,9 @@ def constraints(
     # Weighed at least ``min_lookahead_s`` ahead, turning away from the other counts.
     t_grad = np.maximum(t_star, cfg.min_lookahead_s)
     a = -2.0 * t_grad * (mx * nix + my * niy) * v
-    b = -share * (2.0 * (mx * ux + my * uy) + cfg.gamma_per_s * h)
+    b = -(2.0 * (mx * ux + my * uy) + cfg.gamma_per_s * h)
     if omega_j_rad_s is not None:  # + 2 t <m, a_j>, a_j = omega_j v_j n_j, to the right-hand side
-        turn_j = -share * 2.0 * t_grad * omega_j_rad_s * (my * ovx_m_s - mx * ovy_m_s)
+        turn_j = -2.0 * t_grad * omega_j_rad_s * (my * ovx_m_s - mx * ovy_m_s)
         if abreast is not None:
             turn_j = np.where(abreast, np.maximum(turn_j, 0.0), turn_j)
         b = b + turn_j
@@ -260,7 +260,7 @@ def constraints(
     tie = np.abs(a) < TIE_TOL * scale
     a = np.where(tie, -TIE_TOL * scale, a)
     near = px * px + py * py <= (safety_m + np.sqrt(u2) * tau) ** 2
-    on = valid & near & (share > 0.0)
+    on = valid & near
     return np.where(on, a, 0.0), np.where(on, b, -np.inf), np.where(on, h, np.inf)
 
 
@@ -290,9 +290,10 @@ def solve(
 
     Exact for this one-dimensional QP: the feasible set is an interval. Where it is empty
     (``infeasible``; module docstring, "Limits") and some constraint is due within ``due_s``
-    (``urgency`` (N, K) [s], :func:`urgency`; the walls' -inf), the constraints are met one by
-    one, the most urgent first, each narrowing the interval, until one would empty it: the rate
-    is then the end of the interval nearest to that one. Where none is due so soon (or
+    (``urgency`` (N, K) [s], :func:`urgency`; the walls' -inf), or due ``due_s`` before the
+    next one, the constraints are met one by one, the most urgent first, each narrowing the
+    interval, until one would empty it: the rate is then the end of the interval nearest to
+    that one. Where none is due so soon (or
     ``urgency`` is None): squeezed, the constraints themselves conflict (one neighbour needs a
     turn left, another a turn right): right at full rate, the roundabout; otherwise only the
     rate limit is short: the rate limit that violates the constraints least (right on a tie).
@@ -334,7 +335,9 @@ def _fallback(
     if urgency is None:
         return w, w
     u = np.where(live, urgency, np.inf)
-    due = u.min(axis=1) <= due_s
+    first = u.min(axis=1)
+    then = np.sort(u, axis=1)[:, 1] if u.shape[1] > 1 else np.full(m, np.inf)
+    due = (first <= due_s) | (np.isfinite(first) & (then >= first + due_s))  # due, or leads by a turn's time
     if not due.any():
         return w, w
     # the most urgent first: each constraint narrows the interval until one would empty it
@@ -399,34 +402,41 @@ def drop_back(
     px: np.ndarray,
     py: np.ndarray,
     heading_j: np.ndarray,
-    abreast: np.ndarray,
+    gives_way: np.ndarray,
     j_left: np.ndarray,
     cooperative: np.ndarray,
     wbar_rad_s: np.ndarray,
     cfg: CbfConfig,
     period_s: float,
+    safety_m: np.ndarray,
 ) -> tuple[np.ndarray, DropBack]:
     """The drop-back manoeuvre (module docstring): ``(nominal rate, new state)``.
 
     ``state``: as this function last returned it; ``ids`` (N, K): the caller's id of the UAV in
     each neighbour slot (named in the state); ``a, b`` (N, K) the pair constraints of
-    :func:`constraints`; ``abreast, j_left`` (N, K) from :func:`_encounter`; ``period_s`` the
-    time since the last call; the rest as in :func:`shares`. A UAV starts where a give-way
-    abreast neighbour within ``cfg.drop_back_m`` has forbidden the law's turn towards it
-    (``a omega_nom < b``) for ``cfg.drop_back_after_s`` without a break (the nearest such one
-    names the direction, away from it), and keeps turning while any cooperative neighbour within
-    ``cfg.drop_back_m`` does not yet have it in its stern sector
-    (``<p_j - p_i, h_j> / |p| <= cos 67.5 deg``). Where it has a sign, the nominal is the full
-    rate that way.
+    :func:`constraints`; ``gives_way`` (N, K) the pairs going the same way where this UAV gives way
+    (abreast with the other on its right, or overtaking), ``j_left`` (N, K) from
+    :func:`_encounter`; ``period_s`` the time since the last call; ``safety_m`` (N, K) the pairs'
+    safety distances; the rest as in :func:`stands_on`. A UAV starts where such a neighbour within
+    ``cfg.drop_back_m`` has forbidden the law's turn towards it (``a omega_nom < b``) for
+    ``cfg.drop_back_after_s`` without a break (the nearest such one, the partner, names the
+    direction, away from it), and keeps turning while the partner, within the pair test's reach
+    (its constraint on), or any cooperative neighbour within ``cfg.drop_back_m`` on the side it
+    turns from, is not yet its safety distance ahead of it along its own heading (``<p_j - p_i,
+    h_j> < safety_m``). Where it has a sign, the nominal is the full rate that way.
     """
     dist = np.hypot(px, py)
     close = cooperative & (dist < cfg.drop_back_m)
     toward = np.where(j_left, 1.0, -1.0)  # the turn towards j
     nom = np.asarray(omega_nom, float)
-    blocked = close & abreast & ~j_left & (toward * nom[:, None] > 0.0) & (a * nom[:, None] < b)
+    blocked = close & gives_way & (toward * nom[:, None] > 0.0) & (a * nom[:, None] < b)
     first = np.argmin(np.where(blocked, dist, np.inf), axis=1)[:, None]
-    along_j = (px * np.cos(heading_j) + py * np.sin(heading_j)) / (dist + 1e-12)
-    keep = (state.sign != 0.0) & (close & (along_j <= OVERTAKE_COS)).any(axis=1)
+    # not yet behind j: less than j's berth behind it along j's heading (turning in, it would cut
+    # into j's disc, not cross its wake)
+    ahead_of = px * np.cos(heading_j) + py * np.sin(heading_j) < safety_m
+    partner = cooperative & (ids == state.partner[:, None]) & np.isfinite(b)  # within the pair test's reach
+    turned_from = np.where(j_left, state.sign[:, None] < 0.0, state.sign[:, None] > 0.0)
+    keep = (state.sign != 0.0) & (((close & turned_from) | partner) & ahead_of).any(axis=1)
     held = np.where(~keep & blocked.any(axis=1), state.held_s + period_s, 0.0)
     starts = held >= cfg.drop_back_after_s - 1e-9
     held = np.where(starts, 0.0, held)
@@ -490,9 +500,8 @@ def filter_rate(
     moving = np.hypot(ovx_m_s, ovy_m_s) > 0.05
     coop = cooperative & moving & (age_s < cfg.stale_after_s)
     px, py = ox_m - np.asarray(x_m)[:, None], oy_m - np.asarray(y_m)[:, None]
-    enc = _encounter(px, py, th_i, heading_j)  # classified once: the shares, the stand-on, the drop-back
-    _, _, abreast, j_left = enc
-    share = shares(px, py, th_i, heading_j, coop, enc)
+    enc = _encounter(px, py, th_i, heading_j)  # classified once: the stand-on, the drop-back
+    overtaking, _, abreast, j_left = enc
     safety = 2.0 * disk_radius_m + cfg.margin_m + cfg.stale_growth_m_s * np.maximum(age_s - cfg.stale_after_s, 0.0)
     safety = np.where(stands_on(px, py, th_i, heading_j, coop, enc), 2.0 * disk_radius_m, safety)
     if yielding is not None:  # time to lose: a wider berth (module docstring, "Who swerves wide")
@@ -508,7 +517,6 @@ def filter_rate(
         ovx_m_s,
         ovy_m_s,
         safety,
-        share,
         valid,
         cfg,
         horizon_s,
@@ -528,12 +536,13 @@ def filter_rate(
             px,
             py,
             heading_j,
-            abreast,
+            (abreast & ~j_left) | overtaking,
             j_left,
             coop & valid,
             wbar_rad_s,
             cfg,
             period_s,
+            safety,
         )
     v_i = np.asarray(speed_m_s, float)[:, None]
     urgent = urgency(px, py, ovx_m_s - v_i * np.cos(th_i), ovy_m_s - v_i * np.sin(th_i), safety)
@@ -551,8 +560,8 @@ def mirrors(
 
     An image flies the UAV's reflected velocity, so the pair's miss distance is twice the UAV's
     distance to the wall: the barrier that keeps 2 r_c + margin from a neighbour keeps half that
-    from the wall, with the same horizon, right of way and limits. The image takes no share (it
-    is not cooperative: the UAV keeps the whole constraint). Without it the filter knows only
+    from the wall, with the same horizon and limits. The image is not cooperative: the UAV
+    always gives way to it. Without it the filter knows only
     neighbours, and a swerve beside a wall (a neighbour's push, a roundabout's turn right) takes
     the UAV out of the arena.
     """
