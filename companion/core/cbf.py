@@ -335,13 +335,14 @@ def _fallback(
     if urgency is None:
         return w, w
     u = np.where(live, urgency, np.inf)
-    first = u.min(axis=1)
-    then = np.sort(u, axis=1)[:, 1] if u.shape[1] > 1 else np.full(m, np.inf)
+    order = np.argsort(u, axis=1, kind="stable")  # the most urgent first
+    ranked = np.take_along_axis(u, order, axis=1)
+    first = ranked[:, 0]
+    then = ranked[:, 1] if u.shape[1] > 1 else np.full(m, np.inf)
     due = (first <= due_s) | (np.isfinite(first) & (then >= first + due_s))  # due, or leads by a turn's time
     if not due.any():
         return w, w
-    # the most urgent first: each constraint narrows the interval until one would empty it
-    order = np.argsort(u, axis=1, kind="stable")
+    # each constraint, in that order, narrows the interval until one would empty it
     lo, hi, stop = -wbar.copy(), wbar.copy(), np.zeros(m, bool)
     idx = np.arange(m)
     for c in range(a.shape[1]):
@@ -433,10 +434,10 @@ def drop_back(
     first = np.argmin(np.where(blocked, dist, np.inf), axis=1)[:, None]
     # not yet behind j: less than j's berth behind it along j's heading (turning in, it would cut
     # into j's disc, not cross its wake)
-    ahead_of = px * np.cos(heading_j) + py * np.sin(heading_j) < safety_m
+    not_behind = px * np.cos(heading_j) + py * np.sin(heading_j) < safety_m
     partner = cooperative & (ids == state.partner[:, None]) & np.isfinite(b)  # within the pair test's reach
     turned_from = np.where(j_left, state.sign[:, None] < 0.0, state.sign[:, None] > 0.0)
-    keep = (state.sign != 0.0) & (((close & turned_from) | partner) & ahead_of).any(axis=1)
+    keep = (state.sign != 0.0) & (((close & turned_from) | partner) & not_behind).any(axis=1)
     held = np.where(~keep & blocked.any(axis=1), state.held_s + period_s, 0.0)
     starts = held >= cfg.drop_back_after_s - 1e-9
     held = np.where(starts, 0.0, held)
