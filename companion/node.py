@@ -231,6 +231,9 @@ class Node:
             self.event(f"messages signed as {self.creds.principal}, team keys {self.creds.team_id}")
         else:
             self.event('warning: comms.auth = "none": messages unsigned, anyone on the network can speak for us')
+        crowded = self.o.cfg.room_to_hold()  # what the simulators' cause line would say after a stall
+        if crowded:
+            self.event(f"warning: {crowded}: with time to lose, early UAVs may wait in each other's way")
         try:
             await self.peers.open()
             self.event(
@@ -677,7 +680,7 @@ class Node:
                     value,
                     nmax,
                     float(omega),
-                    u.speed_m_s,
+                    forward,  # the setpoint sent (trimmed and led), not the speed planned on
                     down,
                     getattr(mode, "name", str(mode)),
                     self.state.value,

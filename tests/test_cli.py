@@ -92,6 +92,20 @@ def test_fly_without_an_autopilot_says_what_it_waits_for() -> None:
     assert any(" WARNING " in ln and 'comms.auth = "none"' in ln for ln in p.stderr.splitlines())
 
 
+def test_fly_warns_at_start_when_the_targets_leave_no_room_to_hold() -> None:
+    """The simulators append this to a stalled team's cause; on the UAV it is said before the
+    flight, where it can still be changed."""
+    p = companion(
+        "fly", "--config", str(CONFIGS / "sim1_group3.toml"), "--uav", "1", "--connect", "udpin://0.0.0.0:14597",
+        "--no-multicast", "--zenoh-listen", "tcp/127.0.0.1:17697", "--set", 'comms.auth="none"',
+        "--set", "flight.connect_timeout_s=1", "--set", "avoidance.enabled=true", "--set", 'avoidance.method="cbf"',
+    )  # fmt: skip
+    assert p.returncode == 1, p.stderr
+    line = next(ln for ln in p.stderr.splitlines() if "too close for both holding circles" in ln)
+    assert " WARNING " in line and "closest: UAVs 1 and 2, 3.00 m apart where 5.60 m keeps them clear" in line
+    assert p.stderr.index("holding circles") < p.stderr.index("waiting for an autopilot heartbeat")
+
+
 def test_a_failed_sim_still_writes_its_report_plots_and_json(tmp_path: Path) -> None:
     p = companion("sim", str(CONFIGS / "table1_set1.toml"), "--set", "sim.t_max_s=5", "--plots", str(tmp_path))
     assert p.returncode == 1

@@ -108,6 +108,21 @@ def test_with_no_integral_the_lead_is_the_plain_one() -> None:
     assert body_velocity(1.0, 0.5, 0.2, *world_to_body(*slow, 0.3)) == pytest.approx((1.0, 0.1))
 
 
+def test_a_loop_found_to_have_no_integral_keeps_no_slow_acceleration() -> None:
+    """The identification may believe an integral for a while and then none: the low-pass it fed
+    must not stay frozen at the last vector (it took 15 % off every later lead in SITL)."""
+    slow = (np.zeros(1), np.zeros(1))
+    for _ in range(int(2.0 / DT)):  # 2 s of a full-rate turn believed to have an integral
+        slow = slow_acceleration(slow, 1.0, np.ones(1), np.zeros(1), DT, np.array([0.5]))
+    assert abs(float(slow[1][0])) > 0.3  # it learnt a good part of the turn's 1 m/s^2
+    slow = slow_acceleration(slow, 1.0, -np.ones(1), np.zeros(1), DT, np.array([0.0]))
+    assert float(slow[0][0]) == 0.0 and float(slow[1][0]) == 0.0
+    fwd, left = body_velocity(1.0, -1.0, 0.2, *world_to_body(slow[0], slow[1], 0.0))
+    assert float(fwd[0]) == pytest.approx(1.0) and float(left[0]) == pytest.approx(-0.2)  # the plain lead
+    s = slow_acceleration((0.3, 0.4), 1.0, 0.5, 0.3, DT, 0.0)  # the scalar form alike
+    assert s == (0.0, 0.0)
+
+
 def _turn_then_straight(attitude_lag_s: float, v: float = 3.0, rate: float = 1.0) -> np.ndarray:
     """A 3 m/s px4 vehicle (tilt lag 0.1 s, yaw lag 0.2 s) led by the inverse of its PID through
     a 2.5 s full-rate turn, then told to fly straight: its sideslip (course minus nose) [rad]

@@ -128,14 +128,23 @@ def slow_acceleration(
     """The world-frame low-pass (time constant 1 / ``integral_1_s``) of the acceleration the nose
     asks for, after one period ``dt_s``: the part of the turn the velocity loop's integral supplies.
 
-    ``slow_m_s2`` is its value a period ago; 0 for a loop with no integral (``integral_1_s`` = 0).
+    ``slow_m_s2`` is its value a period ago. A loop with no integral (``integral_1_s`` = 0)
+    supplies none, so it is 0 there, whatever it was: the identification may find an integral
+    for a while and then none, and a low-pass with no time constant would keep the old vector
+    for the rest of the flight (SITL, first-order loop: 0.125 /s believed for 1 s in a turn, then
+    a frozen 0.17 m/s^2 that took 15 % off every later lead, 2 % of the speed in a full-rate turn
+    and arrivals 30-50 ms late).
     Any frame whose yaw turns from its first axis towards its second (ENU here).
     """
     xp = namespace(yaw_rad, integral_1_s, nose_rate_rad_s)
     acc = speed_m_s * nose_rate_rad_s
     k = 1.0 - xp.exp(-dt_s * integral_1_s)
+    on = integral_1_s > 0.0
     s1, s2 = slow_m_s2
-    return s1 + (-acc * xp.sin(yaw_rad) - s1) * k, s2 + (acc * xp.cos(yaw_rad) - s2) * k
+    return (
+        xp.where(on, s1 + (-acc * xp.sin(yaw_rad) - s1) * k, 0.0),
+        xp.where(on, s2 + (acc * xp.cos(yaw_rad) - s2) * k, 0.0),
+    )
 
 
 def world_to_body(v1: Any, v2: Any, yaw_rad: Any) -> tuple[Any, Any]:

@@ -20,7 +20,7 @@ order (ENU, SI; clocks named: ``_epoch_s`` is the team's synchronised wall clock
 ``omega_rad_s``          the commanded yaw rate
 ``lag_s``, ``dead_s``, ``velocity_lag_s``  the identified course lag and dead time, velocity-loop lag
 ``velocity_integral_1_s``  ... and 1 / the velocity loop's integral time (0: none, a first-order loop)
-``sp_*_m_s``             the body-velocity setpoint (forward, left, down)
+``sp_*_m_s``             the body-velocity setpoint sent (forward, left, down: trimmed and led)
 ``tick_period_s``, ``pose_age_s``, ``pose_to_setpoint_s``  the setpoint path's timing
 ``event_code``, ``event``  event rows only: a code of :data:`EVENT_CODES` and the text
 ``peer<j>_age_s``        each neighbour's message age (never negative: clock offsets are checked
