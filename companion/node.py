@@ -666,7 +666,13 @@ class Node:
             await self.ap.send_setpoint(forward, down, float(omega), left)
             sent_mono_s = time.monotonic()
             self.last_setpoint_mono_s = sent_mono_s
-            self.peers.publish(float(value), cfg.control.law, "fly", (x_now, y_now, pose.vx_m_s, pose.vy_m_s, w_nose))
+            self.peers.publish(
+                float(value),
+                cfg.control.law,
+                "fly",
+                (x_now, y_now, pose.vx_m_s, pose.vy_m_s, w_nose),
+                bool(lstate.absorbing),  # time to lose: it gives way (companion.core.cbf, "Right of way")
+            )
             r = math.hypot(u.target_x_m - pose.x_m, u.target_y_m - pose.y_m)  # logged with the pose's age
             # The arrival test: the move since the last tick (carried to now) against the disc.
             x0, y0 = prev_xy if prev_xy is not None else (x_now, y_now)
@@ -730,7 +736,8 @@ class Node:
         still speaks or has ended (a late UAV's second lap flew over a landed one 3 s after its
         companion went quiet). The look-ahead ends at the team's deadline (``cbf.horizon``).
         ``period_s``: the time since the last tick (the drop-back waits out a persistent block);
-        ``yielding``: the law has this UAV losing time (it keeps the wider berth).
+        ``yielding``: the law has this UAV losing time; each member says its own (the right of way
+        goes to the one with none to lose).
         """
         u = self.uav
         rows = []
@@ -742,14 +749,24 @@ class Node:
             k = age if flying else 0.0
             vx, vy = (t.vx_m_s, t.vy_m_s) if flying else (0.0, 0.0)
             rows.append(
-                (uid, t.x_m + vx * k, t.y_m + vy * k, vx, vy, flying, 0.0 if t.state == "arrived" else age, t.w_rad_s)
+                (
+                    uid,
+                    t.x_m + vx * k,
+                    t.y_m + vy * k,
+                    vx,
+                    vy,
+                    flying,
+                    0.0 if t.state == "arrived" else age,
+                    t.w_rad_s,
+                    flying and t.yielding,
+                )
             )
         if not rows and self.walls is None:
             self.drop_back = cbf.DropBack.none(1)
             return omega
-        cols = list(zip(*rows, strict=True)) if rows else [()] * 8  # one (1, K) row per neighbour quantity
+        cols = list(zip(*rows, strict=True)) if rows else [()] * 9  # one (1, K) row per neighbour quantity
         ox, oy, ovx, ovy, ages, turn = (np.asarray(c, float).reshape(1, -1) for c in (*cols[1:5], cols[6], cols[7]))
-        coop = np.asarray(cols[5], bool).reshape(1, -1)
+        coop, yielding_j = (np.asarray(c, bool).reshape(1, -1) for c in (cols[5], cols[8]))
         w, active, infeasible, drop = cbf.filter_rate(
             np.array([omega]),
             np.array([x_m]),
@@ -773,6 +790,7 @@ class Node:
             np.array([yielding]),
             turn,  # the filter counts a cooperative one's only
             self.walls,
+            yielding_j,
         )
         d = np.hypot(ox - x_m, oy - y_m)[0]
         nearest_text = f"nearest UAV {rows[int(np.argmin(d))][0]} at {d.min():.2f} m" if rows else "the arena's wall"

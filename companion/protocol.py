@@ -21,7 +21,8 @@ live one), ``id``, ``seq``, ``t`` (wall-clock stamp, s). Peer messages add ``run
 agreed at the start, "" before it), ``val``, ``law``, ``st`` and optionally ``ages`` and ``pv``
 (the sender's position, velocity and turn rate at ``t``, world ENU
 ``[x_m, y_m, vx_m_s, vy_m_s, w_rad_s]``, w counter-clockwise positive: what collision avoidance
-needs of the traffic).
+needs of the traffic) and, with it, ``yd`` (true: the sender has time to lose, so it gives way to
+one that has none; absent: false).
 
 Decoding checks everything and raises :class:`ProtocolError` with a short reason (counted by the
 receiver, never fatal). Whether a signature is good is :mod:`companion.auth`'s business.
@@ -102,6 +103,8 @@ class PeerValue:
     # Optional: the sender's position, velocity and yaw rate at stamp_s, world ENU
     # (x_m, y_m, vx_m_s, vy_m_s, w_rad_s), for the neighbours' collision avoidance (companion.core.cbf).
     pv: tuple[float, float, float, float, float] | None = None
+    # With pv: the sender has time to lose (its law is losing it), so it gives way (companion.core.cbf).
+    yielding: bool = False
 
 
 @dataclass(frozen=True)
@@ -239,6 +242,8 @@ def encode_peer(p: PeerValue, mission: str, sign: Signer | None = None, team: st
         obj["ages"] = {str(k): round(v, 5) for k, v in sorted(p.ages.items())[:MAX_AGES]}
     if p.pv is not None:
         obj["pv"] = [round(float(z), 4) for z in p.pv]
+        if p.yielding:
+            obj["yd"] = True
     return seal(key(mission, "peer", p.uav_id), obj, sign)
 
 
@@ -261,6 +266,13 @@ def _pv(o: dict) -> tuple[float, float, float, float, float] | None:
     if max(abs(x), abs(y)) > MAX_POSITION_M or math.hypot(vx, vy) > MAX_SPEED_M_S or abs(w) > MAX_TURN_RAD_S:
         raise ProtocolError("implausible")
     return (x, y, vx, vy, w)
+
+
+def _yielding(o: dict) -> bool:
+    raw = o.get("yd", False)
+    if not isinstance(raw, bool) or (raw and "pv" not in o):  # said only of a position it also says
+        raise ProtocolError("schema")
+    return raw
 
 
 def _ages(o: dict) -> dict[int, float] | None:
@@ -295,6 +307,7 @@ def peer_from(sealed: Sealed, key_id: int | None = None) -> PeerValue:
         _str(o, "boot"),
         _str(o, "run"),
         _pv(o),
+        _yielding(o),
     )
     if key_id is not None and p.uav_id != key_id:
         raise ProtocolError("sender_mismatch")

@@ -28,6 +28,7 @@ def fly(
     yielding=None,
     track=None,
     said_turns=True,
+    said_slack=True,
 ):
     """Unicycles steering to their goals through the filter; ``known(k, x, y, vx, vy)`` may
     replace what each sees of the others (x, y, vx, vy, age arrays, (N, N)). ``lag_s``: the yaw
@@ -35,7 +36,8 @@ def fly(
     drop-back state is kept from tick to tick (False: none given); ``yielding`` (N,): those with
     time to lose (the filter's argument); ``track``: a list each step's positions (N, 2) are
     appended to; ``said_turns``: each sees the others' yaw rates (False: assumes them straight
-    on). Returns the minimum separation, which arrived and the final positions."""
+    on); ``said_slack``: each hears who of the others has time to lose (False: the right of way
+    by geometry alone). Returns the minimum separation, which arrived and the final positions."""
     cfg = cfg or cbf.CbfConfig()
     start = np.asarray(start, float)
     x, y, th = start[:, 0].copy(), start[:, 1].copy(), start[:, 2].copy()
@@ -78,6 +80,8 @@ def fly(
             dt,
             yields,
             rate[idx] if said_turns else None,
+            None,
+            yields[idx] & valid if yields is not None and said_slack else None,
         )
         drop = new if memory else None
         omega = np.where(done, 0.0, omega)
@@ -174,6 +178,43 @@ def test_a_uav_with_time_to_lose_swerves_wide_and_the_other_flies_on() -> None:
         assert done.all() and sep >= 2 * R_C, sep
         off.append(float(np.abs(np.asarray(track)[:, 1, 0]).max()))  # UAV 1's cross-track, off x = 0
     assert off[1] < 0.3 and off[0] > 3 * off[1], off
+
+
+def test_the_one_with_no_time_to_lose_stands_on_whatever_the_geometry() -> None:
+    """Right of way by slack first: of a pair where one has time to lose and the other none, the
+    one with none stands on (keeps 2 r_c only) and the other gives way, crossing, abreast or
+    overtaking; where both or neither have, the geometry decides. Closed loop, a right-angle
+    crossing with the northbound UAV yielding: the eastbound one, hearing it, keeps to its line
+    (within 0.1 m); by the wider berth alone it is pushed several times further."""
+    heading = np.zeros((2, 1))
+    px, py = np.array([[0.0], [0.0]]), np.array([[1.0], [-1.0]])  # abreast: from the southern, the northern
+    coop = np.ones((2, 1), bool)
+    geometry = cbf.stands_on(px, py, heading, heading, coop)
+    assert geometry[:, 0].tolist() == [True, False]
+    no_one, both = np.zeros(2, bool), np.ones(2, bool)
+    for yi, yj in ((no_one, no_one), (both, both)):  # the same slack: the geometry
+        assert cbf.stands_on(px, py, heading, heading, coop, None, yi, yj[:, None]).tolist() == geometry.tolist()
+    south_yields = np.array([True, False])  # the southern one has time to lose: the northern stands on
+    on = cbf.stands_on(px, py, heading, heading, coop, None, south_yields, ~south_yields[:, None])
+    assert on[:, 0].tolist() == [False, True]
+    crossing = cbf.stands_on(
+        np.array([[2.0]]), np.array([[2.0]]), np.array([[0.0]]), np.array([[math.pi / 2]]), np.ones((1, 1), bool),
+        None, np.array([False]), np.array([[True]]),
+    )  # fmt: skip
+    assert crossing[0, 0]  # crossing, where both would give way: the one with no time to lose stands on
+    obstacle = cbf.stands_on(
+        np.array([[2.0]]), np.array([[2.0]]), np.array([[0.0]]), np.array([[math.pi / 2]]), np.zeros((1, 1), bool),
+        None, np.array([False]), np.array([[True]]),
+    )  # fmt: skip
+    assert not obstacle[0, 0]  # an obstacle is always given way to
+    starts, goals = [(-6, 0.3, 0), (0, -6, math.pi / 2)], [(6, 0.3), (0, 6)]
+    off = []
+    for said in (True, False):
+        track = []
+        sep, done, _ = fly(starts, goals, 1.0, 1.5, t_s=60.0, yielding=[False, True], track=track, said_slack=said)
+        assert done.all() and sep >= 2 * R_C, sep
+        off.append(float(np.abs(np.asarray(track)[:, 0, 1] - 0.3).max()))  # the eastbound one, off y = 0.3
+    assert off[0] < 0.1 and off[1] > 2 * off[0], off
 
 
 def test_eight_in_a_circle_to_the_antipodes() -> None:

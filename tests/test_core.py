@@ -144,17 +144,18 @@ def test_peer_link_keeps_every_members_said_position_for_avoidance() -> None:
     link = PeerLink("m", 1, [1, 2, 3], [2], ZenohSettings(), 1.0, 60.0, hear_traffic=True)
     t = time.time()
 
-    def say(uid: int, seq: int, pv: tuple, state: str = "fly") -> None:
-        msg = protocol.PeerValue(uid, seq, t + 0.01 * seq, t, "robust", state, pv=pv)
+    def say(uid: int, seq: int, pv: tuple, state: str = "fly", yielding: bool = False) -> None:
+        msg = protocol.PeerValue(uid, seq, t + 0.01 * seq, t, "robust", state, pv=pv, yielding=yielding)
         link._on_peer(protocol.key("m", "peer", uid), protocol.encode_peer(msg, "m"))
 
     say(3, 1, (1.0, 2.0, 0.5, 0.0, 0.0))  # not a neighbour, but it can still fly into us
-    say(3, 3, (1.2, 2.0, 0.5, 0.0, 0.3))
+    say(3, 3, (1.2, 2.0, 0.5, 0.0, 0.3), yielding=True)  # with time to lose
     say(3, 2, (9.0, 9.0, 0.0, 0.0, 0.0))  # older: reordered on the way, not taken
     say(9, 1, (0.0, 0.0, 0.0, 0.0, 0.0))  # not in the team
     say(2, 1, (4.0, 0.0, 0.0, 0.0, 0.0), state="arrived")
     assert sorted(link.traffic) == [2, 3]
     assert (link.traffic[3].x_m, link.traffic[3].seq, link.traffic[3].w_rad_s) == (1.2, 3, 0.3)
+    assert link.traffic[3].yielding and not link.traffic[2].yielding
     assert link.traffic[2].state == "arrived"
     assert 3 not in link.table.entries  # its value still counts for nothing here
 

@@ -94,6 +94,11 @@ def test_peer_and_mocap_payloads_round_trip_and_reject() -> None:
     moving = protocol.PeerValue(3, 18, 1000.6, 1015.25, "robust", "fly", boot="b0", run="r1", pv=pv)
     assert protocol.decode_peer(protocol.encode_peer(moving, "m"), k3)[0] == moving
     assert reason({**good, "pv": [1.0, 2.0, 3.0, 0.0]}) == "schema"  # the yaw rate missing
+    holding = protocol.PeerValue(3, 19, 1000.7, 1015.25, "robust", "fly", boot="b0", run="r1", pv=pv, yielding=True)
+    assert protocol.decode_peer(protocol.encode_peer(holding, "m"), k3)[0] == holding
+    assert b'"yd"' not in protocol.encode_peer(moving, "m")  # false is said by saying nothing
+    assert reason({**good, "pv": list(pv), "yd": 1}) == "schema"  # a bool, not a number
+    assert reason({**good, "yd": True}) == "schema"  # of a position it does not say
     assert reason({**good, "pv": [1.0, 2.0, True, 0.0, 0.0]}) == "schema"
     assert reason({**good, "pv": {"x": 1.0}}) == "schema"
     assert reason({**good, "pv": [1.0, 2.0, 300.0, 0.0, 0.0]}) == "implausible"

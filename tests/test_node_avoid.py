@@ -85,3 +85,16 @@ def test_the_companion_counts_a_neighbours_said_turn(tmp_path: Path) -> None:
         n.peers.traffic = {2: Traffic(3.0, -1.5, 0.0, 1.0, now, 7, "fly", "b", turn)}
         rates.append(n._avoid(0.0, 0.0, 0.0, 0.0, now, 10.0, 0.02))
     assert rates[0] < rates[1] - 0.1 and rates[1] < rates[2] - 0.1, rates
+
+
+def test_the_companion_gives_a_member_with_time_to_lose_the_wider_berth(tmp_path: Path) -> None:
+    """UAV 2 crosses 3 m ahead from the right, flying north. Said to have time to lose (its
+    message's ``yd``), it gives way and UAV 1, with none, stands on: it keeps only 2 r_c, so it
+    swerves less than from a UAV 2 that has none to lose either (both give way)."""
+    n = node(tmp_path)
+    now = time.time()
+    rates = []
+    for yielding in (False, True):
+        n.peers.traffic = {2: Traffic(3.0, -1.5, 0.0, 1.0, now, 7, "fly", "b", 0.0, yielding)}
+        rates.append(n._avoid(0.0, 0.0, 0.0, 0.0, now, 10.0, 0.02))
+    assert rates[0] < -0.1 and rates[0] + 0.05 < rates[1] <= 0.0, rates

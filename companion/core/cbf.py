@@ -30,7 +30,14 @@ constraint and the rate limit: a one-dimensional QP solved exactly (an interval)
 Right of way, deterministic, so that symmetric encounters do not deadlock. It decides only the
 berth: the give-way UAV keeps 2 r_c + margin, the stand-on one only 2 r_c (:func:`stands_on`),
 so it may close into the other's margin and so pushes it aside, and the promise (2 r_c) still
-binds both:
+binds both. First by slack: where one of the pair has time to lose (the law has it losing time,
+``yielding``, which each UAV says with its position) and the other has none, the one with none
+stands on, whatever the geometry; its every swerve is late arrival, which raises the team's
+deadline for all. Measured on 160 disturbed crossing missions (crossing6/10/20 x seeds 0-47,
+``sim3_crossing`` x 0-15): all 160 whole instead of 159 (crossing20 seed 47: the team's slowest
+UAV, pushed round by three early ones, looped and raised the deadline 8 s), the same 157 with
+no pair under 2 r_c, the mean ratio 1.025 instead of 1.040 and the worst 1.21 instead of 1.30.
+Where both or neither have time to lose, by the geometry, after the sea's rules:
 - head-on and crossing: both give way, and where the constraint gives no direction (exactly
   head-on, the gradient vanishes) both turn right (clockwise), as ships do (COLREG rule 14);
 - overtaking (the other is ahead within +-67.5 deg of our heading and we are behind it): the
@@ -74,11 +81,11 @@ straight past their targets, two arriving UAVs look like a collision that will n
 
 Who swerves wide: a UAV with time to lose (the law has it in its holding pattern,
 ``yielding``) keeps ``yield_margin_m`` more from every cooperative neighbour, so it swerves
-earlier and wider and the other, on the team's critical path, is pushed less; every swerve of
-that one is late arrival, which raises the team's deadline for all. Measured without it, on
-the six-UAV crossing mission: its slowest UAV, pushed round in the middle by the five early
-ones, raised the deadline 0.03 s a tick for 2.5 s, and the deadline receded 18 s. It needs no
-message: each knows its own slack.
+earlier and wider and the other, on the team's critical path, is pushed less. Measured without
+it, on the six-UAV crossing mission: its slowest UAV, pushed round in the middle by the five
+early ones, raised the deadline 0.03 s a tick for 2.5 s, and the deadline receded 18 s. The
+wider berth needs no message (each knows its own slack); the right of way by slack needs the
+other's, said with its position.
 
 The neighbour's turn: its said turn rate omega_j (the companion says its yaw rate, measured
 where the autopilot reports it: its course rate in a steady turn) enters dh/dt through a_j (the
@@ -194,17 +201,25 @@ def stands_on(
     heading_j: np.ndarray,
     cooperative: np.ndarray,
     encounter: tuple[np.ndarray, ...] | None = None,
+    yielding_i: np.ndarray | None = None,
+    yielding_j: np.ndarray | None = None,
 ) -> np.ndarray:
-    """True where this UAV stands on (keeps only 2 r_c; module docstring, "Right of way"): it is
-    being overtaken, or abreast with the other on its left (the other, which has this one on its
-    right, gives way).
+    """True where this UAV stands on (keeps only 2 r_c; module docstring, "Right of way"): the
+    other has time to lose and this one has none; or, where both or neither have, by the
+    geometry: it is being overtaken, or abreast with the other on its left (the other, which has
+    this one on its right, gives way).
 
     ``px, py`` = p_j - p_i (N, K); headings of i (N, 1) and j (N, K); ``cooperative`` (N, K): the
     neighbour runs the same filter now; ``encounter``: :func:`_encounter` of these, if the caller
-    has it already.
+    has it already; ``yielding_i`` (N,), ``yielding_j`` (N, K): who has time to lose (None: the
+    geometry alone).
     """
     _, overtaken, abreast, j_on_left = encounter or _encounter(px, py, heading_i, heading_j)
-    return cooperative & ((abreast & j_on_left) | overtaken)
+    geometry = cooperative & ((abreast & j_on_left) | overtaken)
+    if yielding_i is None or yielding_j is None:
+        return geometry
+    yj = np.asarray(yielding_j, bool)
+    return np.where(cooperative & (np.asarray(yielding_i, bool)[:, None] != yj), yj, geometry)
 
 
 def constraints(
@@ -416,7 +431,7 @@ def drop_back(
     ``state``: as this function last returned it; ``ids`` (N, K): the caller's id of the UAV in
     each neighbour slot (named in the state); ``a, b`` (N, K) the pair constraints of
     :func:`constraints`; ``gives_way`` (N, K) the pairs going the same way where this UAV gives way
-    (abreast with the other on its right, or overtaking), ``j_left`` (N, K) from
+    (where it does not stand on, :func:`stands_on`), ``j_left`` (N, K) from
     :func:`_encounter`; ``period_s`` the time since the last call; ``safety_m`` (N, K) the pairs'
     safety distances; the rest as in :func:`stands_on`. A UAV starts where such a neighbour within
     ``cfg.drop_back_m`` has forbidden the law's turn towards it (``a omega_nom < b``) for
@@ -469,6 +484,7 @@ def filter_rate(
     yielding: np.ndarray | None = None,
     omega_j_rad_s: np.ndarray | None = None,
     walls_m: tuple[float, float, float, float] | None = None,
+    yielding_j: np.ndarray | None = None,
 ) -> Filtered:
     """The law's yaw rate, made safe. All neighbour arrays (N, K): positions and ENU velocities
     predicted to now, ``valid`` slots, ``cooperative`` (runs this filter now), ``age_s`` of the
@@ -477,7 +493,8 @@ def filter_rate(
     ``ids`` (N, K) the caller's id of the UAV in each slot (None: the slot's index), ``period_s``
     the time since the last call; ``yielding`` (N,) the UAVs with time to lose (the law's
     holding pattern: ``LawState.absorbing``), which keep ``cfg.yield_margin_m`` more from
-    cooperative neighbours (None: none); ``omega_j_rad_s`` (N, K) the neighbours' said course
+    cooperative neighbours (None: none), and ``yielding_j`` (N, K) the neighbours' (as they said
+    it; None: the right of way by geometry alone); ``omega_j_rad_s`` (N, K) the neighbours' said course
     rates, used for the cooperative ones (None: each assumed to fly straight on); ``walls_m``
     the arena (x min, x max, y min, y max; None: none), each wall a neighbour (:func:`mirrors`).
     Three stages: the pair constraints, the drop-back's nominal, the QP.
@@ -493,6 +510,7 @@ def filter_rate(
         cooperative, age_s = cat(cooperative, np.zeros((n, 4), bool)), cat(age_s, np.zeros((n, 4)))
         ids = cat(np.broadcast_to(np.arange(k), (n, k)) if ids is None else ids, np.full((n, 4), -1))
         omega_j_rad_s = None if omega_j_rad_s is None else cat(omega_j_rad_s, np.zeros((n, 4)))
+        yielding_j = None if yielding_j is None else cat(yielding_j, np.zeros((n, 4), bool))
         wall = np.zeros((n, k + 4), bool)
         wall[:, k:] = True
     omega_nom = np.asarray(omega_nom, float)
@@ -502,9 +520,10 @@ def filter_rate(
     coop = cooperative & moving & (age_s < cfg.stale_after_s)
     px, py = ox_m - np.asarray(x_m)[:, None], oy_m - np.asarray(y_m)[:, None]
     enc = _encounter(px, py, th_i, heading_j)  # classified once: the stand-on, the drop-back
-    overtaking, _, abreast, j_left = enc
+    overtaking, overtaken, abreast, j_left = enc
+    stand = stands_on(px, py, th_i, heading_j, coop, enc, yielding, yielding_j)
     safety = 2.0 * disk_radius_m + cfg.margin_m + cfg.stale_growth_m_s * np.maximum(age_s - cfg.stale_after_s, 0.0)
-    safety = np.where(stands_on(px, py, th_i, heading_j, coop, enc), 2.0 * disk_radius_m, safety)
+    safety = np.where(stand, 2.0 * disk_radius_m, safety)
     if yielding is not None:  # time to lose: a wider berth (module docstring, "Who swerves wide")
         safety = safety + np.where(np.asarray(yielding, bool)[:, None] & coop, cfg.yield_margin_m, 0.0)
     turn_j = None if omega_j_rad_s is None else np.where(coop, omega_j_rad_s, 0.0)
@@ -537,7 +556,7 @@ def filter_rate(
             px,
             py,
             heading_j,
-            (abreast & ~j_left) | overtaking,
+            (overtaking | overtaken | abreast) & ~stand,  # the same way, and this one gives way
             j_left,
             coop & valid,
             wbar_rad_s,

@@ -53,6 +53,7 @@ class Traffic:
     state: str  # "fly": it runs the same avoidance now; anything else: an obstacle that does not
     boot: str
     w_rad_s: float = 0.0  # its yaw rate, counter-clockwise positive (0: said none, straight on)
+    yielding: bool = False  # it has time to lose: it gives way to one that has none
 
 
 KEEPALIVE_S = 0.1  # a value that has not changed is said again this often; a change goes out at once
@@ -155,7 +156,12 @@ class PeerLink:
             self.session = None
 
     def publish(
-        self, value: float, law: str, state: str, pv: tuple[float, float, float, float, float] | None = None
+        self,
+        value: float,
+        law: str,
+        state: str,
+        pv: tuple[float, float, float, float, float] | None = None,
+        yielding: bool = False,
     ) -> None:
         """Say ``value`` in ``state``: at once if it changed, else once per ``KEEPALIVE_S``.
 
@@ -165,9 +171,10 @@ class PeerLink:
         changes still goes out the same tick; the repeats keep the neighbours' timeouts and
         the liveliness cross-check fed. ``pv`` (position, velocity and yaw rate now, world
         ENU) rides along: at 10 Hz, carried along its velocity by the receiver, it is within millimetres.
+        ``yielding`` (with ``pv``): the law has this UAV losing time; a change goes out at once.
         """
         now_mono_s = time.monotonic()
-        said = (float(value), law, state)
+        said = (float(value), law, state, bool(yielding and pv is not None))
         if said == self._said and now_mono_s - self._said_m < KEEPALIVE_S:
             return
         self._said, self._said_m = said, now_mono_s
@@ -176,7 +183,7 @@ class PeerLink:
         if state == "ready":  # what the neighbours need for the two-way clock estimate
             ages = {u: a for u, a in self.clock_age_min.items() if u in self.table.neighbours} or None
         msg = protocol.PeerValue(
-            self.uav_id, self.seq, clock.now_s(), float(value), law, state, ages, self.boot, self.run, pv
+            self.uav_id, self.seq, clock.now_s(), float(value), law, state, ages, self.boot, self.run, pv, said[3]
         )
         self.pub.put(protocol.encode_peer(msg, self.mission, self.creds.sign, self.creds.team_id))
 
@@ -297,7 +304,7 @@ class PeerLink:
             newer = msg.seq > seen.seq if seen is not None and msg.boot == seen.boot else True
             if seen is None or (newer and msg.stamp_s > seen.stamp_s):
                 x, y, vx, vy, w = msg.pv
-                self.traffic[sender] = Traffic(x, y, vx, vy, msg.stamp_s, msg.seq, msg.state, msg.boot, w)
+                self.traffic[sender] = Traffic(x, y, vx, vy, msg.stamp_s, msg.seq, msg.state, msg.boot, w, msg.yielding)
         elif sender in self.traffic and self.traffic[sender].state != msg.state:  # e.g. withdrew: no longer avoids
             self.traffic[sender] = replace(self.traffic[sender], state=msg.state)
         if msg.state == "withdrawn":
