@@ -758,7 +758,7 @@ class Node:
                     flying,
                     0.0 if t.state == "arrived" else age,
                     t.w_rad_s,
-                    flying and t.yielding,
+                    t.yielding,  # the filter reads it of the cooperative (flying, fresh) ones only
                 )
             )
         if not rows and self.walls is None:

@@ -720,7 +720,7 @@ def _safe_rate(
         yielding,
         plant.rate[idx],  # each one's turn as it says it: the nose's measured rate, as the companion says it
         walls_m,
-        np.asarray(yielding, bool)[idx] & valid,  # ... and its time to lose, as it says it
+        np.asarray(yielding, bool)[idx],  # ... and its time to lose, as it says it
     )
     flying = cbf.DropBack(
         np.where(active, new.sign, 0.0), np.where(active, new.partner, -1), np.where(active, new.held_s, 0.0)
