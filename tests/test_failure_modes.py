@@ -129,10 +129,11 @@ def test_a_deadline_that_keeps_receding_ends_the_flight_with_its_cause(tmp_path:
 
 
 def test_a_deadline_raised_while_steered_clear_says_so(tmp_path: Path) -> None:
-    """Two targets 0.6 m apart: the config check refuses them with avoidance on (neither could
-    arrive); given the mission anyway, the simulator's filter holds each UAV off the other's
-    target, the deadline recedes, and the line of each one whose own epoch raised it says how long
-    it was steered clear (the one with time to lose gives way, so one of them may only follow)."""
+    """Two targets 0.6 m apart: the config check refuses them with avoidance on (they cannot both
+    arrive); given the mission anyway, the simulator's filter holds a UAV off the other's target
+    (or its hovering neighbour), the deadline recedes, and the line of each one whose own epoch
+    raised it says how long it was steered clear (the one with time to lose gives way, so one of
+    them may only follow; the first there may arrive)."""
     from dataclasses import replace
 
     a = "id = 1\nx_m = -3.0\ny_m = 0.0\ntheta_rad = 0.0\nspeed_m_s = 0.8\nmax_yaw_rate_rad_s = 1.6\n"
@@ -142,9 +143,9 @@ def test_a_deadline_raised_while_steered_clear_says_so(tmp_path: Path) -> None:
     cfg = load(_two_uavs(tmp_path, a, b), ["sim.t_max_s=120"])
     cfg = replace(cfg, avoidance=replace(cfg.avoidance, enabled=True, method="cbf"))
     s = run(cfg, record=False).summary
-    assert s["arrived"] == 0 and s["pairs_closer_than_2rc"] == 0, s["cause"]
-    reasons = [u["reason"] for u in s["uavs"]]
-    assert all(r.startswith("not converging") for r in reasons), reasons
+    assert s["arrived"] < 2 and not s["ok"] and s["pairs_closer_than_2rc"] == 0, s["cause"]
+    reasons = [u["reason"] for u in s["uavs"] if u["reason"] != "arrived"]
+    assert reasons and all(r.startswith("not converging") for r in reasons), reasons
     own = [r for r in reasons if "raised by its own epoch" in r]
     assert own and all("raised by its neighbours" in r for r in reasons if r not in own), reasons
     steered = [float(r.split("steered clear of its neighbours for ")[1].split(" s")[0]) for r in own]

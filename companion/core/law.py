@@ -74,6 +74,7 @@ from companion.core.xp import namespace, wrap_pi
 NEG_INF = float("-inf")
 INF = float("inf")
 SAME_COAST_S = 1e-3  # coasts this close price the same own epoch (within a millisecond of flight)
+TURN_DONE = 0.9  # a reversal out of D is flown once the modelled rate is this fraction of the new turn
 TICK_SMOOTH_S = 0.5  # the loop's period is averaged over this long: a scheduler's jitter is not a rate
 
 
@@ -166,6 +167,7 @@ class LawState:
     absorbing: Any = False  # robust: losing time (opened bearing) since the slack passed absorb_min_s
     side: Any = 1.0
     in_d: Any = False
+    leaving_d: Any = False  # robust: left D, the reversal not yet flown (the exit is still checked)
     deadline_s: Any = NEG_INF
     locked: Any = False
     heard_s: Any = float("inf")  # epoch it first heard a neighbour (inf: not yet)
@@ -196,6 +198,7 @@ class LawState:
             absorbing=np.zeros(n, bool),
             side=np.ones(n),
             in_d=np.zeros(n, bool),
+            leaving_d=np.zeros(n, bool),
             deadline_s=np.full(n, NEG_INF),
             locked=np.zeros(n, bool),
             heard_s=np.full(n, np.inf),
@@ -287,6 +290,7 @@ def robust_step(obs: Obs, neighbour_max: Any, state: LawState, cfg: LawConfig) -
         absorbing=absorbing,
         side=geo["side"],
         in_d=geo["in_d"],
+        leaving_d=geo["leaving"],
         deadline_s=team["deadline"],
         locked=com["locked"],
         heard_s=com["heard_s"],
@@ -384,6 +388,23 @@ def _feasible(pred: dict, obs: Obs, state: LawState, cfg: LawConfig, rho: Any, x
     D membership with hysteresis (L jumps across its boundary). A UAV a hair inside D but still
     turning towards is priced on its arc, the continuation of CS, not on the CC loop the
     geometric test would pick (that mismatch was a livelock at r = 2 rho).
+
+    *The exit is checked until the reversal is flown.* Leaving D is a prediction: at the pose
+    the UAV will coast to, the target is ``region_hyst`` rho outside the circle it now turns
+    on. The reversal then flies through the real response, and on a coast believed too short
+    (the first fits of a 0.1 s loop read 0.05-0.06 s) the real turn runs on past the
+    prediction; the sensitivity is rho per radian, 3 m at rho = 3 m. The final arc is flown at
+    full rate, so what margin it starts with it keeps: 2-5 cm, and pose noise and a few cm of
+    drift put the target inside and the UAV looped (SITL, ``sim1_group2`` on a 0.1 s plant with
+    R = 1 cm: 5 of 37 flights, each raising the team's deadline 1.6-3.3 s; all 31 flights whose
+    arc began 5 cm or more outside arrived). So while the coast is a belief, not yet what was
+    measured (``obs.deadline_coast_s`` differs from it), the exit's test stays until the
+    modelled rate is ``TURN_DONE`` of the new turn: a prediction that goes back inside the band
+    takes the UAV back into D, to leave again on the fit the reversal has just taught. On a
+    measured or a told coast the prediction is taken: it holds the modelled rate for the whole
+    coast, which in a reversal is not exact (with a dead time the model leads the vehicle), and
+    re-checked there a UAV told its exact response turned back on that wobble and missed its
+    first pass (``tests/test_law_terminal.py``).
     """
     r, phi = heading_to_target(pred["x"], pred["y"], pred["theta"], obs.xt_m, obs.yt_m, xp)
     p = xp.abs(phi)
@@ -395,17 +416,22 @@ def _feasible(pred: dict, obs: Obs, state: LawState, cfg: LawConfig, rho: Any, x
     # left once the target is ``region_hyst`` rho outside the circle (no chatter).
     depth = -r * margin / (2.0 * rho) - cfg.arrival_radius_m
     band = cfg.region_hyst * rho
-    in_d = xp.where(state.in_d, depth > -band, depth > 0.0)
+    side = xp.where(phi > cfg.side_hyst_rad, 1.0, xp.where(phi < -cfg.side_hyst_rad, -1.0, state.side))
+    coast = obs.deadline_coast_s  # the measured coast: where it is not the believed one, the exit is provisional
+    provisional = False if coast is None else xp.abs(coast - (pred["lag"] + obs.dead_s)) > SAME_COAST_S
+    leaving = state.leaving_d & provisional & (side * pred["w_a"] < TURN_DONE * obs.wbar_rad_s)
+    in_d = xp.where(state.in_d | leaving, depth > -band, depth > 0.0)
+    leaving = (state.in_d | leaving) & xp.logical_not(in_d)
     length = path_length_as(r, phi, rho, in_d & (margin < 0.0), xp)
     near = r < 2.0 * rho  # on the low branch (r < 2 rho) a path stretches only to 2 rho p_b: the Schur gap
     low = near & xp.logical_not(in_d)
     gap_lo, gap_hi = length_gap(r, rho, xp)
-    side = xp.where(phi > cfg.side_hyst_rad, 1.0, xp.where(phi < -cfg.side_hyst_rad, -1.0, state.side))
     return {
         "r": r,
         "phi": phi,
         "p": p,
         "in_d": in_d,
+        "leaving": leaving,
         "length": length,
         "near": near,
         "low": low,
