@@ -8,7 +8,6 @@ centimetres outside the target, where noise and drift put it inside: a loop.
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import pytest
@@ -19,7 +18,7 @@ from companion.core.xp import scalar
 from sitl.kinematic import run
 from sitl.results_table import DISTURBED
 
-MISSIONS = Path(__file__).resolve().parent.parent / "mission_configs"
+CONFIGS = Path(__file__).resolve().parents[1] / "mission_configs"
 
 
 def _geo(outside_m: float, state: LawState, w_a: float, coast_s: float | None = 0.0) -> dict:
@@ -60,7 +59,6 @@ def test_the_fast_uav_of_sim1_group2_does_not_loop_on_a_fast_loop_with_a_1_cm_di
     on the identification's first fits (0.05-0.06 s for 0.12 s). Exiting on the prediction alone,
     these seeds looped and took 1.15-1.20 times the lower bound."""
     sets = [*DISTURBED, "plant.yaw_rate_lag_s=0.1", "plant.velocity_lag_s=0.1", "mission.arrival_radius_m=0.01"]
-    s = run(load(MISSIONS / "sim1_group2.toml", [*sets, f"sim.seed={seed}"]), record=False).summary
+    s = run(load(CONFIGS / "sim1_group2.toml", [*sets, f"sim.seed={seed}"]), record=False).summary
     assert s["arrived"] == s["n"] == 5, s
     assert s["ratio"] <= 1.03 and s["spread_s"] <= 0.05, s
-    assert math.isfinite(s["ratio"])

@@ -370,10 +370,17 @@ def _coasted(est: dict, coast: Any, obs: Obs, xp: Any) -> dict:
     return {"horizon": horizon, "x": x_p, "y": y_p, "theta": theta_p, "truncated": truncated}
 
 
+def _coast_is_belief(obs: Obs, lag: Any, xp: Any) -> Any:
+    """Per UAV: the coast flown (``lag`` + dead time) is not yet the measured one the deadline is
+    priced on (the fit not yet trusted, or its priced coast still rising). False where nothing is
+    identified (``obs.deadline_coast_s`` None: the told belief is all there is)."""
+    c = obs.deadline_coast_s
+    return False if c is None else xp.logical_not(xp.abs(c - (lag + obs.dead_s)) <= SAME_COAST_S)
+
+
 def _priced_as_flown(obs: Obs, lag: Any, xp: Any) -> bool:
     """No separate pricing: none asked, or every UAV's fit trusted (the same coast as flown)."""
-    c = obs.deadline_coast_s
-    return c is None or xp.all(xp.abs(c - (lag + obs.dead_s)) <= SAME_COAST_S)
+    return not xp.any(_coast_is_belief(obs, lag, xp))
 
 
 def _priced(pred: dict, obs: Obs, xp: Any) -> dict:
@@ -417,8 +424,7 @@ def _feasible(pred: dict, obs: Obs, state: LawState, cfg: LawConfig, rho: Any, x
     depth = -r * margin / (2.0 * rho) - cfg.arrival_radius_m
     band = cfg.region_hyst * rho
     side = xp.where(phi > cfg.side_hyst_rad, 1.0, xp.where(phi < -cfg.side_hyst_rad, -1.0, state.side))
-    coast = obs.deadline_coast_s  # the measured coast: where it is not the believed one, the exit is provisional
-    provisional = False if coast is None else xp.abs(coast - (pred["lag"] + obs.dead_s)) > SAME_COAST_S
+    provisional = _coast_is_belief(obs, pred["lag"], xp)  # the exit was predicted on a belief
     leaving = state.leaving_d & provisional & (side * pred["w_a"] < TURN_DONE * obs.wbar_rad_s)
     in_d = xp.where(state.in_d | leaving, depth > -band, depth > 0.0)
     leaving = (state.in_d | leaving) & xp.logical_not(in_d)
